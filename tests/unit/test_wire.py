@@ -134,18 +134,33 @@ def test_keys_build_every_topic_and_find_the_robot():
         wire.Keys("a/b")
 
 
-def test_encode_decode_cost_is_microseconds(capsys):
-    """Not a timing assertion: prints the per-message cost the note quotes."""
-    for msg in SAMPLES[1:3]:
-        data = wire.encode(msg)
-        n = 20000
+# far above the few microseconds a message takes: only a pathological slowdown (a
+# per-call decoder build, a Python-level field loop) trips it on a shared, noisy machine
+COST_BOUND_US = 500.0
+
+
+def _per_call_us(fn, n: int = 5000, rounds: int = 3) -> float:
+    """The best of a few rounds, per call: the least disturbed by other processes."""
+    best = math.inf
+    for _ in range(rounds):
         t0 = time.perf_counter()
         for _ in range(n):
-            wire.encode(msg)
-        t1 = time.perf_counter()
-        for _ in range(n):
-            wire.decode(data, type(msg))
-        t2 = time.perf_counter()
-        with capsys.disabled():
-            print(f"\n{type(msg).__name__}: {len(data)} B, encode {(t1-t0)/n*1e6:.2f} us, decode {(t2-t1)/n*1e6:.2f} us")
-        assert math.isfinite(t2 - t0)
+            fn()
+        best = min(best, time.perf_counter() - t0)
+    return best / n * 1e6
+
+
+def test_every_schema_has_a_sample():
+    # _SCHEMAS is the module's own list of message schemas: a new one needs a sample above
+    assert {type(m) for m in SAMPLES} == set(wire._SCHEMAS.values())
+
+
+@pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: type(m).__name__)
+def test_encode_decode_cost_is_microseconds(msg, capsys):
+    """Prints the per-message cost and size the note quotes; the bound is a sanity check only."""
+    data = wire.encode(msg)
+    encode_us = _per_call_us(lambda: wire.encode(msg))
+    decode_us = _per_call_us(lambda: wire.decode(data, type(msg)))
+    with capsys.disabled():
+        print(f"\n{type(msg).__name__}: {len(data)} B, encode {encode_us:.2f} us, decode {decode_us:.2f} us")
+    assert encode_us < COST_BOUND_US and decode_us < COST_BOUND_US, (encode_us, decode_us)
