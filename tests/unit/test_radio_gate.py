@@ -1,6 +1,7 @@
 """The pure gate: packet-level admission and per-link reasons (radio_emulator.gate)."""
 
 import ast
+import math
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from radio_emulator.gate import COUNTED, Reason, admit, gate, offered
+from radio_emulator.loss import make_loss
 from radio_emulator.params import Loss, RadioParams
 from swarmbed.scenario import ConfigError, loads
 from swarmbed.wire import Medium
@@ -135,3 +137,38 @@ def test_core_imports_no_middleware_clock_or_global_randomness(module):
 def test_bad_radio_parameters_name_the_field(table, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
         loads(f"[radio]\n{table}\n", "bad.toml")
+
+
+@pytest.mark.parametrize(
+    "distance_m, fade_p",
+    [
+        (9.0, 0.2),  # the fade starts at 0.5 × 15 m = 7.5 m: (9 - 7.5) / 7.5
+        (12.0, 0.6),  # (12 - 7.5) / 7.5
+    ],
+)
+def test_distance_loss_delivers_at_the_rate_the_model_says(distance_m, fade_p):
+    """Bernoulli p = 0.1 and a linear fade from half the range: a link delivers with
+    (1 - p)(1 - fade), within 5 sigma of a binomial over 40 000 seeded links."""
+    params = RadioParams(loss=Loss(model="bernoulli", p=0.1, distance_start_frac=0.5))
+    model = make_loss(params.loss)
+    packets, receivers = 200, 200
+    senders, receiver_ids = np.arange(packets), np.arange(packets, packets + receivers)
+    shape = (packets, receivers)
+    reasons = gate(
+        medium=np.full(packets, Medium.RADIO),
+        recipient=np.ones(shape, dtype=bool),
+        distance_m=np.full(shape, distance_m),
+        walls_crossed=np.zeros(shape, dtype=int),
+        receiver_alive=np.ones(receivers, dtype=bool),
+        blackout=np.zeros(shape, dtype=bool),
+        partitioned=np.zeros(shape, dtype=bool),
+        loss_p=model.loss_p(senders, receiver_ids),
+        u=np.random.default_rng(20260).random(shape),
+        params=params,
+    )
+    assert set(np.unique(reasons).tolist()) == {Reason.DELIVERED, Reason.LOST}
+    n = reasons.size
+    expected = (1.0 - 0.1) * (1.0 - fade_p)
+    sigma = math.sqrt(expected * (1.0 - expected) / n)
+    delivered = float(np.mean(reasons == Reason.DELIVERED))
+    assert abs(delivered - expected) < 5 * sigma, (delivered, expected, sigma)
