@@ -1,4 +1,4 @@
-"""The launcher over real processes: a whole run, determinism, a server killed mid-run."""
+"""The launcher over real processes: a whole run, determinism, a server killed mid-run, Ctrl-C."""
 
 import json
 import os
@@ -68,33 +68,45 @@ def test_lockstep_runs_are_deterministic_and_seeds_matter(tmp_path):
     assert digests[0] != digests[2]
 
 
+def start_long_run(out: Path, **kw) -> subprocess.Popen:
+    """A `swarmbed run` of the minimal scenario that would go on for ten simulated minutes."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "swarmbed.cli", "run", "minimal", "--out", str(out), "--duration", "600"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw,
+    )
+
+
+def wait_until_ticking(proc: subprocess.Popen, out: Path, timeout_s: float = 120.0) -> dict[str, psutil.Process]:
+    """The launcher's children by verb (router, record, radio, world, agent) once the world ticks."""
+    deadline = time.monotonic() + timeout_s
+    world_log = out / "logs" / "world.log"
+    while time.monotonic() < deadline and "starting" not in (world_log.read_text() if world_log.exists() else ""):
+        time.sleep(0.1)  # polling the world's log for its "starting" line: the run is ticking
+    assert world_log.exists() and "starting" in world_log.read_text(), "the world never started ticking"
+    children: dict[str, psutil.Process] = {}
+    for p in psutil.Process(proc.pid).children(recursive=True):
+        try:
+            cmd = p.cmdline()
+        except psutil.Error:
+            continue
+        verb = next((v for v in ("router", "record", "radio", "world", "agent") if v in cmd), None)
+        if verb is not None and str(out) in " ".join(cmd):
+            children[f"{verb}-{p.pid}" if verb == "agent" else verb] = p
+    return children
+
+
+# the verb on a server's command line: the recorder is `swarmbed.cli record`
+VERB = {"router": "router", "recorder": "record", "radio": "radio", "world": "world"}
+
+
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("victim", ["world", "radio"])
+@pytest.mark.parametrize("victim", ["world", "radio", "router", "recorder"])
 def test_a_server_killed_mid_run_stops_the_run_with_a_message(tmp_path, victim):
     out = tmp_path / "run"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "swarmbed.cli", "run", "minimal", "--out", str(out), "--duration", "600"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
+    proc = start_long_run(out)
     try:
-        # wait until the world is ticking (its clock shows in the recorder's log file growing)
-        deadline = time.monotonic() + 120
-        target = None
-        while time.monotonic() < deadline and target is None:
-            for p in psutil.Process(proc.pid).children(recursive=True):
-                try:
-                    cmd = p.cmdline()
-                except psutil.Error:
-                    continue
-                verb = "world" if victim == "world" else "radio"
-                if verb in cmd and str(out) in " ".join(cmd):
-                    target = p
-            time.sleep(0.2)
-        assert target is not None, "the server never started"
-        world_log = out / "logs" / "world.log"
-        while time.monotonic() < deadline and "starting" not in (world_log.read_text() if world_log.exists() else ""):
-            time.sleep(0.1)  # polling the world's log for its "starting" line: the run is ticking
-        assert "starting" in world_log.read_text(), "the world never started ticking"
+        target = wait_until_ticking(proc, out).get(VERB[victim])
+        assert target is not None, f"the {victim} never started"
         os.kill(target.pid, signal.SIGKILL)
         stdout, stderr = proc.communicate(timeout=120)
     finally:
@@ -103,3 +115,28 @@ def test_a_server_killed_mid_run_stops_the_run_with_a_message(tmp_path, victim):
     assert proc.returncode == 1, stdout + stderr
     assert f"the {victim} process died" in stderr
     assert no_leftovers(out) == []
+
+
+@pytest.mark.timeout(300)
+def test_ctrl_c_mid_run_exits_130_and_stops_every_child(tmp_path):
+    out = tmp_path / "run"
+    # a terminal of its own: Ctrl-C signals the terminal's foreground process group
+    proc = start_long_run(out, start_new_session=True)
+    try:
+        children = wait_until_ticking(proc, out)
+        assert {"router", "record", "radio", "world"} <= children.keys(), sorted(children)
+        assert any(name.startswith("agent-") for name in children), sorted(children)
+        # what Ctrl-C does: SIGINT to the whole group (the children are in sessions of their own)
+        os.killpg(proc.pid, signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stdout + stderr
+    assert "interrupted" in stderr
+    _, alive = psutil.wait_procs(list(children.values()), timeout=10)
+    assert alive == [], [p.pid for p in alive]
+    assert no_leftovers(out) == []
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True and summary["success"] is False
+    assert all(code is not None for code in summary["exit_codes"].values()), summary["exit_codes"]
