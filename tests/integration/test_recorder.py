@@ -214,6 +214,16 @@ def test_sigkill_loses_at_most_the_last_chunk(router, recorder, publishers):
     stats = replay.replay(path, rd.path / "killed.rrd")
     assert stats.pose_frames == 2 * n
 
+    # `swarmbed report` reads the same cut file: a warning, then metrics.json from what it holds
+    assert not (rd.path / "metrics.json").exists()
+    res = subprocess.run([sys.executable, "-m", "swarmbed.cli", "report", str(rd.path), "--no-plots"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert f"warning: {rd.path}/run.mcap is cut short" in res.stderr, res.stderr
+    metrics = json.loads((rd.path / "metrics.json").read_text())
+    assert metrics["groups"]["."]["runs"] == [str(rd.path)]
+    assert metrics["groups"]["."]["scenario"] == "minimal" and metrics["groups"]["."]["robots"] == 2  # the metadata
+
 
 def _free_port() -> int:
     import socket
