@@ -9,7 +9,9 @@ recorder, N agents) and reports, per size:
   cpu_us_per_robot_tick  per process kind (world, radio, router, recorder, agents) and in all,
                          over the ticking window only (start-up and shut-down are not the tick's cost)
   rss_mb_per_agent       resident memory of one agent process (mean, max); uss: its own pages only
-                         (RSS also counts the shared libraries every agent maps once for all)
+                         (RSS also counts the shared libraries every agent maps once for all);
+                         pss: its own pages plus its share of the shared ones, what N agents
+                         add up to (N x pss is the swarm's memory)
   router_msgs_per_s      messages through the router (what the recorder, which hears all, counted)
   radio_packets_per_s    packets the radio emulator gated
   inprocess_us_per_robot_tick   the same pure core stepped in one process, no messaging
@@ -44,7 +46,7 @@ KINDS = ("world", "radio", "router", "recorder", "agents")
 FIELDS = (
     "robots", "clock", "ticks", "wall_s", "realtime_factor", "ticks_on_time_frac", "latency_p50_ms",
     "latency_p99_ms", "cpu_us_per_robot_tick", "rss_mb_per_agent_mean", "rss_mb_per_agent_max",
-    "uss_mb_per_agent_mean", "window_ticks", "window_realtime_factor", "router_msgs_per_s", "radio_packets_per_s", "inprocess_us_per_robot_tick", "distributed_over_inprocess",
+    "uss_mb_per_agent_mean", "pss_mb_per_agent_mean", "window_ticks", "window_realtime_factor", "router_msgs_per_s", "radio_packets_per_s", "inprocess_us_per_robot_tick", "distributed_over_inprocess",
     "gaps", "robots_hung", "load_avg",
 )
 
@@ -211,10 +213,11 @@ def bench_size(scenario, n: int, clock: str, duration_s: float, keep: Path | Non
             by_name["world"] = float(world.get("cpu_s", 0.0))
         per = cost_per_robot_tick(by_name, window_ticks or ticks, n)
         mem = list(sampler.memory.values()) or [
-            {"rss": st["rss_bytes"], "uss": None} for name, st in lr.process_stats.items() if name.startswith("robot-")
+            {"rss": st["rss_bytes"], "uss": None, "pss": None} for name, st in lr.process_stats.items() if name.startswith("robot-")
         ]
         rss = [m["rss"] / 2**20 for m in mem]
         uss = [m["uss"] / 2**20 for m in mem if m.get("uss") is not None]
+        pss = [m["pss"] / 2**20 for m in mem if m.get("pss") is not None]
         wall = float(world.get("wall_time_s") or summary["wall_time_s"])
         lat = world.get("latency_ms", {})
         return {
@@ -230,6 +233,7 @@ def bench_size(scenario, n: int, clock: str, duration_s: float, keep: Path | Non
             "rss_mb_per_agent_mean": sum(rss) / len(rss) if rss else None,
             "rss_mb_per_agent_max": max(rss) if rss else None,
             "uss_mb_per_agent_mean": sum(uss) / len(uss) if uss else None,
+            "pss_mb_per_agent_mean": sum(pss) / len(pss) if pss else None,
             "window_ticks": window_ticks,
             "window_realtime_factor": window_ticks * TICK_S / window_wall if window_wall > 0 else None,
             "router_msgs_per_s": recorder.get("messages_total", 0) / wall if wall else None,
@@ -253,13 +257,14 @@ def _fmt(v, width=9) -> str:
 
 def table(rows: list[dict]) -> str:
     head = ["N", "clock", "RTF", "on time", "p50 ms", "p99 ms", "µs/r-t", "agent µs", "world µs",
-            "RSS MB", "msgs/s", "pkts/s", "inproc µs", "ratio", "load"]
+            "RSS MB", "PSS MB", "msgs/s", "pkts/s", "inproc µs", "ratio", "load"]
     lines = [" ".join(h.rjust(9) for h in head)]
     for r in rows:
         per = r["cpu_us_per_robot_tick"]
         lines.append(" ".join(_fmt(v) for v in (
             r["robots"], r["clock"], r["realtime_factor"], r["ticks_on_time_frac"], r["latency_p50_ms"],
             r["latency_p99_ms"], per["total"], per["agents"], per["world"], r["rss_mb_per_agent_mean"],
+            r.get("pss_mb_per_agent_mean"),
             r["router_msgs_per_s"], r["radio_packets_per_s"], r.get("inprocess_us_per_robot_tick"),
             r.get("distributed_over_inprocess"), max(r["load_avg"]) if r.get("load_avg") else None,
         )))

@@ -45,7 +45,7 @@ def test_bench_writes_valid_json_with_every_field(tmp_path):
     assert per["total"] == pytest.approx(sum(per[k] for k in KINDS))
     assert 0.0 <= row["ticks_on_time_frac"] <= 1.0
     assert row["latency_p50_ms"] <= row["latency_p99_ms"]
-    assert row["rss_mb_per_agent_mean"] > row["uss_mb_per_agent_mean"] > 0
+    assert row["rss_mb_per_agent_mean"] > row["pss_mb_per_agent_mean"] > row["uss_mb_per_agent_mean"] > 0
     assert row["router_msgs_per_s"] > 0 and row["gaps"] == 0 and row["robots_hung"] == 0
     assert row["inprocess_us_per_robot_tick"] > 0
     assert row["distributed_over_inprocess"] == pytest.approx(per["total"] / row["inprocess_us_per_robot_tick"])
