@@ -222,6 +222,7 @@ PAPER: dict[str, float | int] = {
 }
 
 REL_BAND = 0.35
+NEEDS_TWO_TRIALS = ("attach_sd_m", "switch_ranksum", "switch_p")  # a spread or a test across trials
 NEAR_ZERO = {"mean_y_m": 0.1}  # means near zero: an absolute band in metres
 
 
@@ -233,6 +234,8 @@ class Row:
     low: float | None
     high: float | None
     ok: bool
+    note: str = ""  # said after the paper's value in the table: where it comes from, when not the paper's own
+    comparable: bool = True  # false: this many trials cannot give the figure (no band, no verdict)
 
 
 def expected_rank_sum(n: int) -> float:
@@ -243,17 +246,26 @@ def expected_rank_sum(n: int) -> float:
 def compare(ours: dict, paper: dict = PAPER) -> list[Row]:
     """Each figure beside the paper's, with its band and whether ours is inside it.
 
-    The rank sum depends on the number of trials: with other than the paper's 15, the
-    paper's value is scaled by the ratio of the no-difference expectations, n(2n + 1)/2.
+    The rank sum depends on the number of trials n (it runs from n(n + 1)/2 to n(3n + 1)/2):
+    with other than the paper's 15, the paper's value is scaled by the ratio of the
+    no-difference expectations, n(2n + 1)/2, and the note says so. With fewer than 2 trials
+    there is no rank-sum test and no spread of attach points: those rows are not comparable.
     """
     rows = []
     n_paper = int(paper.get("trials", 15))
+    n_ours = ours.get("trials")
     for name, ref in paper.items():
         v = ours.get(name)
         if name == "trials":
             continue
-        if name == "switch_ranksum" and ours.get("trials") not in (None, n_paper):
-            ref = ref * expected_rank_sum(int(ours["trials"])) / expected_rank_sum(n_paper)
+        if name in NEEDS_TWO_TRIALS and n_ours is not None and n_ours < 2:
+            note = f"of {n_paper} trials; needs 2 trials or more" if name != "switch_p" else ""
+            rows.append(Row(name, v, ref, None, None, False, note, comparable=False))
+            continue
+        note = ""
+        if name == "switch_ranksum" and n_ours not in (None, n_paper):
+            note = f"the paper's {ref} of {n_paper} trials, scaled to {n_ours} by n(2n + 1)/2"
+            ref = ref * expected_rank_sum(int(n_ours)) / expected_rank_sum(n_paper)
         if name == "success_count":
             low = high = float(ours.get("trials", ref))
             ok = v is not None and v == ours.get("trials")
@@ -266,7 +278,7 @@ def compare(ours: dict, paper: dict = PAPER) -> list[Row]:
         else:
             low, high = ref * (1 - REL_BAND), ref * (1 + REL_BAND)
             ok = v is not None and low <= v <= high
-        rows.append(Row(name, v, ref, low, high, bool(ok)))
+        rows.append(Row(name, v, ref, low, high, bool(ok), note))
     return rows
 
 
@@ -275,6 +287,10 @@ def table_markdown(rows: list[Row]) -> str:
     lines = ["| figure | ours | paper | band | in band |", "|---|---|---|---|---|"]
     for r in rows:
         ours = "—" if r.ours is None else (f"{r.ours:.3g}" if isinstance(r.ours, float) else str(r.ours))
+        paper = f"{r.paper:.3g}" if isinstance(r.paper, float) else str(r.paper)
+        if r.note:
+            paper += f" ({r.note})"
         band = f"{r.low:.3g} – {r.high:.3g}" if r.low is not None else ""
-        lines.append(f"| {r.name} | {ours} | {r.paper} | {band} | {'yes' if r.ok else 'NO'} |")
+        verdict = "n/a" if not r.comparable else ("yes" if r.ok else "NO")
+        lines.append(f"| {r.name} | {ours} | {paper} | {band} | {verdict} |")
     return "\n".join(lines)

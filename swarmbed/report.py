@@ -364,14 +364,17 @@ def report(root: Path, plots: bool = True) -> dict:
             pm = paper_metrics.metrics(trials, sc.success.attach_tolerance_m)
             rows = paper_metrics.compare(pm)
             g["paper"] = pm
-            g["paper_in_band"] = {r.name: r.ok for r in rows}
+            g["paper_in_band"] = {r.name: r.ok if r.comparable else None for r in rows}
+            compared = [r for r in rows if r.comparable]
+            not_compared = len(rows) - len(compared)
             md += [
                 "The explorer's flight, computed as in Sect. V over the 1 m – 6 m segment "
                 f"(heights at the tracked prism, {PRISM_M} m above the robot's base, as the paper measured):",
                 "",
                 paper_metrics.table_markdown(rows),
                 "",
-                f"{sum(r.ok for r in rows)} of {len(rows)} figures inside their band.",
+                f"{sum(r.ok for r in compared)} of {len(compared)} figures inside their band"
+                + (f" ({not_compared} not comparable with {len(trials)} trial(s))." if not_compared else "."),
                 "",
             ]
             if plots:

@@ -115,3 +115,26 @@ def test_rank_sum_band_scales_with_the_number_of_trials():
     assert rows["switch_ranksum"].paper == pytest.approx(209 * 27.5 / 232.5)
     assert rows["switch_ranksum"].ok
     assert rows["success_count"].ok
+
+
+def test_rank_sum_of_other_than_the_papers_trials_says_it_is_scaled():
+    ours = dict(pm.PAPER, trials=5, success_count=5, switch_ranksum=26.0)
+    table = pm.table_markdown(pm.compare(ours))
+    assert "| 26 | 24.7 (the paper's 209 of 15 trials, scaled to 5 by n(2n + 1)/2) |" in table
+    own = pm.table_markdown(pm.compare(dict(pm.PAPER)))  # the paper's own n: its own value, no note
+    assert "| switch_ranksum | 209 | 209 | 136 – 282 | yes |" in own
+
+
+def test_one_trial_has_no_rank_sum_test_nor_spread_to_compare():
+    ours = dict(pm.PAPER, trials=1, success_count=1, attach_sd_m=None, switch_ranksum=None, switch_p=None)
+    rows = {r.name: r for r in pm.compare(ours)}  # None where metrics() gives None for one trial
+    two = ("attach_sd_m", "switch_ranksum", "switch_p")
+    for name in two:
+        assert not rows[name].comparable and rows[name].low is None and not rows[name].ok
+    assert rows["switch_ranksum"].paper == 209  # not scaled to a meaningless 1.35
+    assert all(r.comparable for n, r in rows.items() if n not in two)
+    table = pm.table_markdown(list(rows.values()))
+    assert "| switch_ranksum | — | 209 (of 15 trials; needs 2 trials or more) |  | n/a |" in table
+    assert "| attach_sd_m | — | 0.15 (of 15 trials; needs 2 trials or more) |  | n/a |" in table
+    assert "| switch_p | — | 0.34 |  | n/a |" in table
+    assert "1.35" not in table
