@@ -67,7 +67,16 @@ _log_initialised = False
 
 
 class BusError(RuntimeError):
-    """A session that cannot be opened: says which endpoint, which user, and what to check."""
+    """A session that cannot be opened: says which endpoint, which user, and what to check.
+
+    `summary` is that message alone; `str()` adds Zenoh's own reason in brackets (for the
+    logs), which names Zenoh's source files: a command-line user is shown the summary.
+    """
+
+    def __init__(self, summary: str, zenoh_reason: str = ""):
+        super().__init__(f"{summary} [{zenoh_reason}]" if zenoh_reason else summary)
+        self.summary = summary
+        self.zenoh_reason = zenoh_reason
 
 
 def init_log() -> None:
@@ -125,7 +134,7 @@ def _tcp_address(endpoint: str) -> tuple[str, int] | None:
         return None
 
 
-def _reachable(endpoint: str) -> bool | None:
+def reachable(endpoint: str) -> bool | None:
     """Whether something accepts TCP connections at the endpoint (None: cannot tell for this protocol)."""
     addr = _tcp_address(endpoint)
     if addr is None:
@@ -172,18 +181,20 @@ def open_session(connect: list[str], secret: Secret | None, *, timeout_s: float 
         try:
             return zenoh.open(config)
         except zenoh.ZError as exc:
-            reasons = {ep: _reachable(ep) for ep in connect}
+            reasons = {ep: reachable(ep) for ep in connect}
             listening = [ep for ep, up in reasons.items() if up]
             if listening:
                 raise BusError(
                     f"the router at {', '.join(listening)} refused {who}: wrong password or unknown user "
                     f"(use the secret file of this run, OUT/secrets/<user>.json; the router's credentials "
-                    f"are that run's OUT/credentials.json) [{exc}]"
+                    f"are that run's OUT/credentials.json)",
+                    str(exc),
                 ) from None
             if time.monotonic() + delay_s > deadline:
                 raise BusError(
                     f"no Zenoh router reachable at {', '.join(connect)} after {timeout_s:g} s ({who}): "
-                    f"is `swarmbed router` running and listening there? [{exc}]"
+                    f"is `swarmbed router` running and listening there?",
+                    str(exc),
                 ) from None
             time.sleep(delay_s)  # process shell, not core: waiting for a router to come up
             delay_s = min(delay_s * 2, 0.5)

@@ -338,7 +338,7 @@ def check_live_order(msg: wire.Control, rd: rundir.RunDir) -> str:
     if not endpoint:
         raise UserError(f"the run in {rd.path} has no router yet ({rd.path / 'run.json'} names no endpoint): "
                         "is it starting?")
-    if bus._reachable(endpoint) is False:
+    if bus.reachable(endpoint) is False:
         raise UserError(f"the run in {rd.path} is not running (its router at {endpoint} does not answer)")
     return endpoint
 
@@ -367,9 +367,7 @@ def run(args) -> int:
     try:
         session = bus.open_session([endpoint], credentials.load_secret(rd.secret("control")), timeout_s=5.0)
     except bus.BusError as exc:
-        # bus's message ends in Zenoh's own reason, "[... at /root/.cargo/...rs:447.]": not the user's business
-        reason = str(exc).split(" [", 1)[0]
-        raise UserError(f"cannot reach the run in {rd.path}: {reason}") from None
+        raise UserError(f"cannot reach the run in {rd.path}: {exc.summary}") from None
     try:
         subs = [bus.subscribe(session, keys.events, on_event), bus.subscribe(session, keys.clock, on_clock)]
         # its owner does it and logs it at the tick it saw: the world, the radio, or the
