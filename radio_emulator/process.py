@@ -20,14 +20,13 @@ from __future__ import annotations
 
 import json
 import logging
-import signal
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
-from swarmbed import bus, credentials, faults, wire
+from swarmbed import bus, credentials, faults, shutdown, wire
 from swarmbed.cli import add_process_arguments
 from swarmbed.outbox import Outbox
 from swarmbed.scenario import TICK_HZ, Scenario, load
@@ -56,7 +55,7 @@ class RadioServer:
         self.barriers: list[wire.Barrier] = []
         self.truth: wire.Truth | None = None
         self.truth_arrays: tuple[np.ndarray, np.ndarray, set[int]] | None = None
-        self.stop = threading.Event()
+        self.stop = shutdown.Stop()  # set by SIGTERM/SIGINT in run(): no lock in the handler
         self.finished = threading.Event()
         self.malformed = 0
         self.gated_ticks = 0
@@ -232,8 +231,7 @@ def run(args) -> int:
     out = Path(args.out)
     session = bus.open_session(args.connect, credentials.load_secret(args.secret))
     server = RadioServer(scenario, args.run, session, out)
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: server.stop.set())
+    shutdown.on_signals(server.stop)
     try:
         if server.lockstep:
             server.run_lockstep()

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import json
 import logging
-import signal
 import struct
 import sys
 import threading
@@ -496,7 +495,7 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from . import bus, credentials
+    from . import bus, credentials, shutdown
     from .scenario import loads
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s recorder %(levelname)s %(message)s")
@@ -507,9 +506,7 @@ def run(args) -> int:
     (out_dir / "parts").mkdir(parents=True, exist_ok=True)
     keys = wire.Keys(args.run)
 
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = shutdown.on_signals()  # no lock in the handler: see swarmbed.shutdown
 
     session = bus.open_session(args.connect, credentials.load_secret(args.secret))
     mcap_path = out_dir / "run.mcap"

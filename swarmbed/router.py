@@ -55,14 +55,12 @@ import hashlib
 import hmac
 import json
 import os
-import signal
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Any
 
-from . import bus, credentials, wire
+from . import bus, credentials, shutdown, wire
 from .scenario import Scenario, load
 from .wire import Keys
 
@@ -303,9 +301,7 @@ def run(args: argparse.Namespace) -> int:
     if args.config_out:
         credentials.write_private(Path(args.config_out), json.dumps(cfg, indent=2) + "\n")
 
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = shutdown.on_signals()  # no lock in the handler: see swarmbed.shutdown
 
     bus.init_log()
     import zenoh
@@ -327,7 +323,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _wait_for_peers(session, n: int, stop: threading.Event) -> None:
+def _wait_for_peers(session, n: int, stop: shutdown.Stop) -> None:
     """Until `n` peer routers are connected, or CONNECT_WAIT_S; Zenoh keeps retrying in the background after that."""
     deadline = time.monotonic() + CONNECT_WAIT_S
     while len(list(session.info.routers_zid())) < n:

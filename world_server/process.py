@@ -31,7 +31,6 @@ from __future__ import annotations
 import itertools
 import json
 import logging
-import signal
 import threading
 import time
 from collections.abc import Callable
@@ -39,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarmbed import bus, credentials, faults, wire
+from swarmbed import bus, credentials, faults, shutdown, wire
 from swarmbed.cli import add_process_arguments
 from swarmbed.outbox import Outbox
 from swarmbed.scenario import TICK_S, Scenario, load
@@ -108,7 +107,7 @@ class WorldServer:
         self.down_until: dict[int, int] = {}  # robot -> the tick a scheduled restart puts it back
         self.lost_ever: set[int] = set()
         self.rejoined: dict[int, int] = {}
-        self.stop = threading.Event()
+        self.stop = shutdown.Stop()  # set by SIGTERM/SIGINT in run(): no lock in the handler
         self.events_published = 0
         self.ticks_on_time = 0
         # the world's share of the schedule: sensors and batteries, and the tick of every
@@ -525,8 +524,7 @@ def run(args) -> int:
     secret = credentials.load_secret(args.secret)
     session = bus.open_session(args.connect, secret)
     server = WorldServer(scenario, args.run, session, out)
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: server.stop.set())
+    shutdown.on_signals(server.stop)
     try:
         result = server.run()
     finally:
