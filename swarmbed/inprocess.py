@@ -1,8 +1,8 @@
 """The in-process baseline: the same pure core as a distributed run, stepped in one process.
 
-`run_inprocess(scenario)` builds the `World` (world_server/world.py), one `Brain` per
-robot (agent/brain.py) and the radio `Channel` (radio_emulator/channel.py), and steps
-them with no messaging at all, in exactly the data flow of a lockstep run:
+`Lockstep(scenario)` builds the `World` (world_server/world.py), one `Brain` per robot
+(agent/brain.py) and the radio `Channel` (radio_emulator/channel.py); its `step()` steps
+them one tick with no messaging at all, in exactly the data flow of a lockstep run:
 
   tick n:
     1. every robot's sense frame n and the radio packets due at n;
@@ -13,8 +13,11 @@ them with no messaging at all, in exactly the data flow of a lockstep run:
     4. the world advances to n + 1.
 
 So the same scenario and seed give the same truth digest as the distributed lockstep
-run, and the time it takes is the floor the distributed design is measured against
-(issue 9): `timing` splits it per component in µs per robot-tick.
+run. `Lockstep` is that tick and nothing else, for every in-process harness (the scenario
+tests' `Run` adds kills to it, unit tests step it with their own checks in between);
+`run_inprocess(scenario)` steps it for a whole run and records the truth, and the time it
+takes is the floor the distributed design is measured against (issue 9): `timing` splits
+it per component in µs per robot-tick.
 
 Faults of the scenario are not applied here (the launcher and the servers own them).
 """
@@ -26,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agent.brain import Brain
+from agent.brain import Brain, Decision
 from radio_emulator.channel import Channel
 from swarmbed import wire
 from swarmbed.scenario import TICK_S, Scenario, agent_view
@@ -65,6 +68,69 @@ class InprocessResult:
         }
 
 
+@dataclass(frozen=True)
+class Tick:
+    """What one lockstep tick did, per robot: what went into its brain and what came out."""
+
+    tick: int  # the tick stepped; the world is at tick + 1 now
+    senses: dict[int, wire.Sense]  # every robot's sense frame of the tick
+    decisions: dict[int, Decision]  # every brain stepped (a DEAD robot's is not)
+    cmds: dict[int, wire.Cmd]  # what the world was given, from those decisions
+    sent: list[tuple[int, wire.Tx]]  # (sender, packet) as submitted to the channel
+    events: list[wire.Event]  # the world's events of the step
+
+
+_GONE = (int(wire.RobotState.DEAD), int(wire.RobotState.CRASHED))  # deaf to the radio
+
+
+class Lockstep:
+    """The world, one brain per robot and the radio channel, stepped as a lockstep run steps them."""
+
+    def __init__(self, scenario: Scenario):
+        self.world = World(scenario)
+        self.ids = self.world.ids
+        self.brains = {k: Brain(agent_view(scenario, k)) for k in self.ids}
+        self.channel = Channel(scenario.radio, scenario.room.segments, scenario.seed, robot_ids=self.ids)
+        # The packets due at the next tick, per receiver: a harness may edit them (silence a robot, say).
+        self.rx_due: dict[int, list[wire.RxPacket]] = {}
+        self.events: list[wire.Event] = []
+        self.elapsed_s = {"world": 0.0, "radio": 0.0, "brains": 0.0}  # perf_counter seconds in each part
+
+    def step(self) -> Tick:
+        """Tick n, steps 1 to 4 of the module's docstring."""
+        w = self.world
+        tick = w.tick
+        c0 = time.perf_counter()
+        senses = w.sense_all()
+        c1 = time.perf_counter()
+        decisions: dict[int, Decision] = {}
+        cmds: dict[int, wire.Cmd] = {}
+        sent: list[tuple[int, wire.Tx]] = []
+        for i, k in enumerate(self.ids):
+            if w.state[i] == wire.RobotState.DEAD:
+                continue  # its process is gone: no brain, no command, no radio
+            d = decisions[k] = self.brains[k].step(senses[k], self.rx_due.get(k, []))
+            cmds[k] = wire.Cmd(k, tick, d.pitch_rad, d.roll_rad, d.yaw_rad, d.thrust_frac, d.flags, len(d.tx))
+            w.apply(k, cmds[k])
+            sent += [(k, wire.Tx(tick, int(o.medium), o.dest, o.payload)) for o in d.tx]
+        c2 = time.perf_counter()
+        for k, tx in sent:
+            self.channel.submit(k, tx, tick)
+        pos_ids, xyz = w.positions()
+        alive = {k for k, st in zip(self.ids, w.state.tolist(), strict=True) if st not in _GONE}
+        self.rx_due = self.channel.deliver(tick + 1, pos_ids, xyz, alive)
+        self.channel.drain_drops()  # the drop log is the radio emulator's to publish; nobody reads it here
+        c3 = time.perf_counter()
+        w.step()
+        events = w.drain_events()
+        self.events += events
+        c4 = time.perf_counter()
+        self.elapsed_s["world"] += (c1 - c0) + (c4 - c3)
+        self.elapsed_s["brains"] += c2 - c1
+        self.elapsed_s["radio"] += c3 - c2
+        return Tick(tick, senses, decisions, cmds, sent, events)
+
+
 _DONE = (int(wire.RobotState.PERCHED), int(wire.RobotState.CRASHED), int(wire.RobotState.DEAD))
 
 
@@ -87,16 +153,13 @@ def run_inprocess(
     keep_telemetry: keep every brain's telemetry frames (memory grows with N × ticks).
     """
     ticks = scenario.ticks if ticks is None else int(ticks)
-    world = World(scenario)
-    ids = world.ids
-    brains = {k: Brain(agent_view(scenario, k)) for k in ids}
-    channel = Channel(scenario.radio, scenario.room.segments, scenario.seed, robot_ids=ids)
+    sim = Lockstep(scenario)
+    world, ids = sim.world, sim.ids
     explorers = np.array([i for i, k in enumerate(ids) if scenario.robot(k).role == "explorer"], dtype=np.intp)
 
     frames_xyz = np.empty((ticks + 1, len(ids), 3))
     frames_yaw = np.empty((ticks + 1, len(ids)))
     frames_state = np.empty((ticks + 1, len(ids)), dtype=np.int8)
-    events: list[wire.Event] = []
     telemetry: dict[int, list[wire.Telemetry]] = {k: [] for k in ids} if keep_telemetry else {}
 
     def record(row: int) -> None:
@@ -111,40 +174,15 @@ def run_inprocess(
 
         bar = tqdm(total=ticks, unit="tick", desc=scenario.name)
 
-    t_world = t_radio = t_brains = 0.0
     wall0 = time.perf_counter()
     record(0)
-    rx_due: dict[int, list[wire.RxPacket]] = {}
     n = 0
     while n < ticks:
-        tick = world.tick
-        c0 = time.perf_counter()
-        senses = world.sense_all()
-        c1 = time.perf_counter()
-        sent: list[tuple[int, wire.Tx]] = []
-        for i, k in enumerate(ids):
-            if world.state[i] == wire.RobotState.DEAD:
-                continue
-            d = brains[k].step(senses[k], rx_due.get(k, []))
-            world.apply(k, wire.Cmd(k, tick, d.pitch_rad, d.roll_rad, d.yaw_rad, d.thrust_frac, d.flags, len(d.tx)))
-            for o in d.tx:
-                sent.append((k, wire.Tx(tick, int(o.medium), o.dest, o.payload)))
-            if keep_telemetry and d.telemetry is not None:
-                telemetry[k].append(d.telemetry)
-        c2 = time.perf_counter()
-        for k, tx in sent:
-            channel.submit(k, tx, tick)
-        pos_ids, xyz = world.positions()
-        alive = {k for k, st in zip(ids, world.state.tolist(), strict=True) if st not in (wire.RobotState.DEAD, wire.RobotState.CRASHED)}
-        rx_due = channel.deliver(tick + 1, pos_ids, xyz, alive)
-        channel.drain_drops()
-        c3 = time.perf_counter()
-        world.step()
-        events += world.drain_events()
-        c4 = time.perf_counter()
-        t_world += (c1 - c0) + (c4 - c3)
-        t_brains += c2 - c1
-        t_radio += c3 - c2
+        done = sim.step()
+        if keep_telemetry:
+            for k, d in done.decisions.items():
+                if d.telemetry is not None:
+                    telemetry[k].append(d.telemetry)
         n += 1
         record(n)
         if bar is not None:
@@ -156,25 +194,20 @@ def run_inprocess(
         bar.close()
 
     robot_ticks = max(n * len(ids), 1)
-    timing = {
-        "world": t_world / robot_ticks * 1e6,
-        "radio": t_radio / robot_ticks * 1e6,
-        "brains": t_brains / robot_ticks * 1e6,
-        "total": (t_world + t_radio + t_brains) / robot_ticks * 1e6,
-    }
+    timing = {part: s / robot_ticks * 1e6 for part, s in sim.elapsed_s.items()}
+    timing["total"] = sum(sim.elapsed_s.values()) / robot_ticks * 1e6
     return InprocessResult(
         ids=ids,
         t_s=np.arange(n + 1) * TICK_S,
         xyz_m=frames_xyz[: n + 1].copy(),
         yaw_rad=frames_yaw[: n + 1].copy(),
         state=frames_state[: n + 1].copy(),
-        events=events,
+        events=sim.events,
         digest=world.digest(),
         ticks=n,
         timing_us_per_robot_tick=timing,
         wall_s=wall,
-        radio_counters=dict(channel.counters),
+        radio_counters=dict(sim.channel.counters),
         world_counters=dict(world.counters),
         telemetry=telemetry,
     )
-

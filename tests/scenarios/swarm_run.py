@@ -1,10 +1,10 @@
 """`Run`: one swarm scenario stepped in-process, with the scenario's kills applied at their tick.
 
-The same pure core and the same data flow as a distributed lockstep run
-(swarmbed/inprocess.py): every robot's sense frame and the packets due at tick n, every
-brain's step, the packets gated by the radio channel for delivery at n + 1, the world
-steps. `Run` is that loop with the hooks the scenario tests need: stop as soon as the
-answer is known, and kill a robot mid-run (`World.remove`, its brain no longer stepped,
+The same pure core and the same data flow as a distributed lockstep run: `Run` is
+`swarmbed.inprocess.Lockstep` (every robot's sense frame and the packets due at tick n,
+every brain's step, the packets gated by the radio channel for delivery at n + 1, the
+world steps) with the hooks the scenario tests need: stop as soon as the answer is
+known, and kill a robot mid-run (`World.remove`, its brain no longer stepped,
 its radio silent) as the `kill` fault does — by hand (`kill`) or from the scenario's
 `[[faults]]` schedule (`swarmbed.faults.schedule`: the world server takes a scheduled
 kill's robot out at exactly its tick, before that tick's sense frames, and so does this).
@@ -22,30 +22,22 @@ import dataclasses
 
 import numpy as np
 
-from agent.brain import Brain
-from radio_emulator.channel import Channel
 from swarmbed import faults, scenario, summary, wire
 from swarmbed.coverage import CoverageMap
+from swarmbed.inprocess import Lockstep, Tick
 from swarmbed.scenario import TICK_HZ
-from world_server.world import World
 
 PERCHED = int(wire.RobotState.PERCHED)
-CRASHED = int(wire.RobotState.CRASHED)
 DEAD = int(wire.RobotState.DEAD)
 FLYING = int(wire.RobotState.FLYING)
 
 
-class Run:
-    """World + brains + radio channel, stepped as run_inprocess steps them, with kills."""
+class Run(Lockstep):
+    """The lockstep tick of run_inprocess, with kills, coverage and the holes they leave."""
 
     def __init__(self, sc: scenario.Scenario):
+        super().__init__(sc)
         self.sc = sc
-        self.world = World(sc)
-        self.ids = self.world.ids
-        self.brains = {k: Brain(scenario.agent_view(sc, k)) for k in self.ids}
-        self.channel = Channel(sc.radio, sc.room.segments, sc.seed, robot_ids=self.ids)
-        self.rx: dict[int, list[wire.RxPacket]] = {}
-        self.events: list[wire.Event] = []
         self.cover = CoverageMap(sc.room, sc.success.coverage_radius_m)
         self.base = self.ids.index(sc.base.id)
         self.coverage_now = 0.0
@@ -59,28 +51,12 @@ class Run:
     def t_s(self) -> float:
         return self.world.sim_time_s
 
-    def step(self) -> None:
-        w = self.world
-        tick = w.tick
-        while self.plan and self.plan[0].tick <= tick:
+    def step(self) -> Tick:
+        """A scheduled kill's robot goes at its tick, before that tick's sense frames; then the tick."""
+        while self.plan and self.plan[0].tick <= self.world.tick:
             for k in self.plan.pop(0).robots:
                 self.kill(k)
-        senses = w.sense_all()
-        sent = []
-        for i, k in enumerate(self.ids):
-            if w.state[i] == DEAD:
-                continue
-            d = self.brains[k].step(senses[k], self.rx.get(k, []))
-            w.apply(k, wire.Cmd(k, tick, d.pitch_rad, d.roll_rad, d.yaw_rad, d.thrust_frac, d.flags, len(d.tx)))
-            sent += [(k, wire.Tx(tick, int(o.medium), o.dest, o.payload)) for o in d.tx]
-        for k, tx in sent:
-            self.channel.submit(k, tx, tick)
-        ids, xyz = w.positions()
-        alive = {k for k, st in zip(self.ids, w.state.tolist(), strict=True) if st not in (DEAD, CRASHED)}
-        self.rx = self.channel.deliver(tick + 1, ids, xyz, alive)
-        self.channel.drain_drops()
-        w.step()
-        self.events += w.drain_events()
+        return super().step()
 
     def beacons_xy(self) -> np.ndarray:
         on = self.world.state == PERCHED

@@ -16,12 +16,9 @@ import sys
 
 import pytest
 
-from agent.brain import Brain
-from radio_emulator.channel import Channel
 from swarmbed import paper_metrics as pm
 from swarmbed import scenario, wire
-from swarmbed.inprocess import run_inprocess
-from world_server.world import World
+from swarmbed.inprocess import Lockstep, run_inprocess
 
 SEEDS = range(1, 16)
 
@@ -78,34 +75,21 @@ def test_every_message_of_a_flight_goes_on_the_wire():
     """Each command, packet and telemetry frame of one flight, take-off to perch, encodes and decodes.
 
     A numpy scalar in the explorer's command once passed in-process and hung its process:
-    msgspec refuses numpy types. This steps the data flow of `run_inprocess` and encodes.
+    msgspec refuses numpy types. This steps the lockstep tick of `run_inprocess` and encodes.
     """
     sc = scenario.load("paper_corridor")
-    world = World(sc)
-    brains = {k: Brain(scenario.agent_view(sc, k)) for k in world.ids}
-    channel = Channel(sc.radio, sc.room.segments, sc.seed, robot_ids=world.ids)
+    sim = Lockstep(sc)
     explorer = next(r.id for r in sc.all_robots if r.role == "explorer")
-    rx: dict[int, list] = {}
     sent = 0
     for _ in range(sc.ticks):
-        tick = world.tick
-        senses = world.sense_all()
-        for k in world.ids:
-            d = brains[k].step(senses[k], rx.get(k, []))
-            cmd = wire.Cmd(k, tick, d.pitch_rad, d.roll_rad, d.yaw_rad, d.thrust_frac, d.flags, len(d.tx))
-            msgs = [cmd, *(wire.Tx(tick, int(o.medium), o.dest, o.payload) for o in d.tx)]
+        done = sim.step()
+        for k, d in done.decisions.items():
+            msgs = [done.cmds[k], *(tx for j, tx in done.sent if j == k)]
             msgs += [d.telemetry] if d.telemetry is not None else []
             for m in msgs:
                 back, _ = wire.decode_any(wire.encode(m, sent))  # raises on what msgspec cannot encode
                 assert type(back) is type(m)
                 sent += 1
-            world.apply(k, cmd)
-            for tx in msgs[1 : 1 + len(d.tx)]:
-                channel.submit(k, tx, tick)
-        ids, xyz = world.positions()
-        rx = channel.deliver(tick + 1, ids, xyz, set(world.ids))
-        channel.drain_drops()
-        world.step()
-        if world.state[world.ids.index(explorer)] == wire.RobotState.PERCHED:
+        if sim.world.state[sim.ids.index(explorer)] == wire.RobotState.PERCHED:
             break
-    assert world.state[world.ids.index(explorer)] == wire.RobotState.PERCHED
+    assert sim.world.state[sim.ids.index(explorer)] == wire.RobotState.PERCHED

@@ -1,7 +1,8 @@
 """The swarm wired into the robots' roles (agent/swarm_roles.py, the Brain's role switches).
 
-Hand-made frames drive single brains; the redeployment and fail-safe tests step the real
-World (and the radio Channel) with the brains, as the in-process harness does.
+Hand-made frames drive single brains; the redeployment test steps the real World with one
+brain, the fail-safe test the in-process harness's tick (swarmbed.inprocess.Lockstep: the
+World, the brains and the radio Channel).
 """
 
 import math
@@ -14,8 +15,8 @@ from agent.brain import BeaconRole, Brain
 from agent.hop_counts import FLAG_BASE, FLAG_EDGE, FLAG_LEAVING, HopPacket
 from agent.swarm import ExplorerNavigation
 from agent.swarm_roles import SwarmBeaconRole, SwarmExplorerRole
-from radio_emulator.channel import Channel
 from swarmbed import scenario, wire
+from swarmbed.inprocess import Lockstep
 from world_server.world import World
 
 HALL = scenario.load("hall")  # base 0 at (2, 2) heading 0 (+x), explorers 1..19
@@ -206,33 +207,21 @@ def test_a_covered_tip_beacon_redeploys_it_lets_go_and_flies_as_an_explorer():
 
 
 def test_an_explorer_whose_beacons_fall_silent_holds_then_lands_within_a_second():
-    sc = HALL.with_robot_count(2)
-    world = World(sc)
-    brains = {k: Brain(scenario.agent_view(sc, k)) for k in world.ids}
-    channel = Channel(sc.radio, sc.room.segments, sc.seed, robot_ids=world.ids)
-    rx_due: dict[int, list] = {}
+    sim = Lockstep(HALL.with_robot_count(2))
+    world, brain = sim.world, sim.brains[1]
     silent_from = None
     modes, h_ref = [], []
     for _ in range(round(20.0 / 0.02)):
-        tick = world.tick
-        senses = world.sense_all()
-        sent_now = []
-        for k in world.ids:
-            d = brains[k].step(senses[k], [] if silent_from is not None else rx_due.get(k, []))
-            world.apply(k, wire.Cmd(k, tick, d.pitch_rad, d.roll_rad, d.yaw_rad, d.thrust_frac, d.flags, len(d.tx)))
-            sent_now += [(k, wire.Tx(tick, int(o.medium), o.dest, o.payload)) for o in d.tx]
-            if k == 1 and silent_from is not None:
-                modes.append((senses[k].sim_time_s - silent_from, d.telemetry.mode, brains[1].explorer.mode))
-                h_ref.append(d.telemetry.terms.get("h_ref_m", math.nan))
-        for k, tx in sent_now:
-            channel.submit(k, tx, tick)
-        ids, xyz = world.positions()
-        rx_due = channel.deliver(tick + 1, ids, xyz, set(world.ids))
-        world.step()
-        events = world.drain_events()
-        if silent_from is None and brains[1].explorer.mode == "waypoint" and world.s.z_m[1] > 0.9:
+        if silent_from is not None:
+            sim.rx_due = {}  # the radio (and the IR hop packets) silent: nothing reaches a brain
+        done = sim.step()
+        if silent_from is not None:
+            d = done.decisions[1]
+            modes.append((done.senses[1].sim_time_s - silent_from, d.telemetry.mode, brain.explorer.mode))
+            h_ref.append(d.telemetry.terms.get("h_ref_m", math.nan))
+        if silent_from is None and brain.explorer.mode == "waypoint" and world.s.z_m[1] > 0.9:
             silent_from = world.sim_time_s  # the radio (and the IR hop packets) go silent from here
-        if silent_from is not None and any(e.kind == "landed" and e.robots == [1] for e in events):
+        if silent_from is not None and any(e.kind == "landed" and e.robots == [1] for e in done.events):
             landed_after_s = world.sim_time_s - silent_from
             break
     else:
