@@ -182,8 +182,11 @@ class WorldServer:
         deadline = time.monotonic() + START_TIMEOUT_S
         with self.inbox.cond:
             while not need <= self.inbox.alive:
+                if self.stop.is_set():  # stopped before the start: a stop, not a failure
+                    log.info("stopped before the start")
+                    return
                 left = deadline - time.monotonic()
-                if left <= 0 or self.stop.is_set():
+                if left <= 0:
                     missing = sorted(need - self.inbox.alive)
                     raise RuntimeError(f"not up after {START_TIMEOUT_S:.0f} s: {', '.join(missing)}")
                 self.inbox.cond.wait(min(left, 0.5))
@@ -234,7 +237,9 @@ class WorldServer:
                     self.removed.add(k)
                     self.dead_gen[k] = self.inbox.born.get(k, 0)
                     self._pending_removal.append(k)
-            elif who == "radio":
+            elif who == "radio" and not self.stop.is_set():
+                # while stopping, the launcher stops the radio just before the world: its
+                # token going then is that stop (this raised, and a clean Ctrl-C exited 1)
                 raise RuntimeError("the radio emulator's liveliness token vanished: it died")
 
     def collect_lockstep(self) -> dict[int, wire.Cmd]:
