@@ -11,9 +11,11 @@ describe → build → start → stop, as Mininet does it:
      dies is a robot lost, which the swarm must survive; process faults (kill,
      freeze/thaw, restart: `swarmbed.faults`), scheduled at their simulated tick or
      sent live by `swarmbed fault`, are carried out here and logged as "fault" events;
-  4. stop: when the world finishes (or on Ctrl-C), stop agents, radio, recorder (which
-     finalises the MCAP) and router in that order, SIGKILL whatever lingers, and write
-     `summary.json`. No child outlives the launcher (each dies with its parent).
+  4. stop: when the world finishes (or on Ctrl-C or SIGTERM), stop agents, radio, world,
+     recorder (which finalises the MCAP) and router in that order, SIGKILL whatever
+     lingers, and write `summary.json`; a second Ctrl-C meanwhile is ignored, so the
+     ordered stop (bounded by STOP_TIMEOUT_S) always completes. No child outlives the
+     launcher (each dies with its parent).
 
 Trials (`--trials K`) run one after another with seeds S, S+1, ...; sweeps
 (`--robots 10,20,40`, `--launch-interval 5,10`) run one sub-run per point.
@@ -401,7 +403,8 @@ class LocalRun:
                 bar.close()
 
     def stop(self) -> None:
-        """Agents, radio, recorder, router, in that order; SIGKILL what lingers."""
+        """Agents, radio, world, recorder, then router (after the launcher's own session), in
+        that order; SIGKILL what lingers."""
         if getattr(self, "viewer", None) is not None:
             with contextlib.suppress(Exception):
                 self.viewer.close()
@@ -466,7 +469,8 @@ class LocalRun:
         except KeyboardInterrupt:
             interrupted = True
         finally:
-            self.stop()
+            with _interrupts_ignored():
+                self.stop()
         from .summary import write_summary
 
         return write_summary(
@@ -479,6 +483,21 @@ class LocalRun:
             exit_codes={n: c.popen.returncode for n, c in self.children.items() if c.popen is not None},
             restarts={n: c.restarts for n, c in self.children.items() if c.restarts},
         )
+
+
+@contextlib.contextmanager
+def _interrupts_ignored():
+    """SIGINT and SIGTERM ignored (in the main thread; elsewhere none can arrive): a second
+    Ctrl-C must not abort the ordered stop, which STOP_TIMEOUT_S bounds anyway."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    saved = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
 
 
 def _default_out(sc: Scenario) -> Path:
@@ -535,13 +554,10 @@ def run(args) -> int:
         for path, sc in runs:
             rc = max(rc, deploy.run_scenario_docker(sc, path))
         return rc
-    stop_all = threading.Event()
+    def on_sigterm(_signum, _frame):
+        raise KeyboardInterrupt  # SIGTERM stops the run as Ctrl-C does: interrupted, exit 130
 
-    def on_signal(signum, _frame):
-        stop_all.set()
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGTERM, on_sigterm)
     worst = 0
     for i, (path, sc) in enumerate(runs):
         if len(runs) > 1:

@@ -1,0 +1,66 @@
+"""The launcher stopped by a signal: the world exits 0 on a clean stop, and a second Ctrl-C
+during the ordered stop does not abort it (every child stopped, summary.json written)."""
+
+import json
+import os
+import signal
+import time
+
+import psutil
+import pytest
+from test_launcher import no_leftovers, start_long_run, wait_until_ticking
+
+
+def _exited(p: psutil.Process, timeout_s: float) -> bool:
+    """Whether `p` (the launcher's child, so a zombie until the launcher reaps it) has exited."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            if p.status() == psutil.STATUS_ZOMBIE:
+                return True
+        except psutil.NoSuchProcess:
+            return True
+        time.sleep(0.05)  # polling its status: not our child, so nothing to wait on
+    return False
+
+
+@pytest.mark.timeout(300)
+def test_ctrl_c_twice_with_the_agents_stalled_stops_the_world_cleanly_and_every_child(tmp_path):
+    out = tmp_path / "run"
+    proc = start_long_run(out, start_new_session=True)
+    agents: list[psutil.Process] = []
+    try:
+        children = wait_until_ticking(proc, out)
+        agents = [p for name, p in children.items() if name.startswith("agent-")]
+        assert agents, sorted(children)
+        # Stalled agents (stopped behind the launcher's back) keep the world waiting in its
+        # lockstep barrier and keep the SIGTERM the launcher sends them pending: what the
+        # world hears next is the radio's liveliness token going, after its own SIGTERM. A
+        # stop, not a death: the world must exit 0 (it raised "the radio ... died": exit 1).
+        for a in agents:
+            a.send_signal(signal.SIGSTOP)
+        time.sleep(0.3)  # the world is now waiting for their answers (the watchdog is 5 s)
+        os.killpg(proc.pid, signal.SIGINT)
+        assert _exited(children["world"], 30), "the world did not stop"
+        # the launcher is still waiting for the stalled agents: a second Ctrl-C must not abort that
+        os.killpg(proc.pid, signal.SIGINT)
+        time.sleep(0.3)
+        assert proc.poll() is None, "a second Ctrl-C aborted the launcher's ordered stop"
+        for a in agents:
+            a.send_signal(signal.SIGCONT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        for a in agents:
+            try:
+                a.send_signal(signal.SIGCONT)
+            except psutil.Error:
+                pass
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stdout + stderr
+    assert no_leftovers(out) == []
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True
+    codes = summary["exit_codes"]
+    assert codes["world"] == 0, (codes, (out / "logs" / "world.log").read_text()[-2000:])
+    assert all(code is not None for code in codes.values()), codes
