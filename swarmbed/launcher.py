@@ -11,10 +11,10 @@ describe → build → start → stop, as Mininet does it:
      dies is a robot lost, which the swarm must survive; process faults (kill,
      freeze/thaw, restart: `swarmbed.faults`), scheduled at their simulated tick or
      sent live by `swarmbed fault`, are carried out here and logged as "fault" events;
-  4. stop: when the world finishes (or on Ctrl-C or SIGTERM), stop agents, radio, world,
+  4. stop: when the world finishes (or on Ctrl-C or SIGTERM), stop agents, world, radio,
      recorder (which finalises the MCAP) and router in that order, SIGKILL whatever
      lingers, and write `summary.json`; a second Ctrl-C meanwhile is ignored, so the
-     ordered stop (bounded by STOP_TIMEOUT_S) always completes. No child outlives the
+     ordered stop (bounded by STOP_TIMEOUT_S) and the summary always complete. No child outlives the
      launcher (each dies with its parent).
 
 Trials (`--trials K`) run one after another with seeds S, S+1, ...; sweeps
@@ -403,12 +403,14 @@ class LocalRun:
                 bar.close()
 
     def stop(self) -> None:
-        """Agents, radio, world, recorder, then router (after the launcher's own session), in
+        """Agents, world, radio, recorder, then router (after the launcher's own session), in
         that order; SIGKILL what lingers."""
         if getattr(self, "viewer", None) is not None:
             with contextlib.suppress(Exception):
                 self.viewer.close()
-        order = [n for n in self.children if n.startswith("robot-")] + ["radio", "world", "recorder"]
+        # the world before the radio: a world already stopping takes the radio's going for
+        # the stop it is, not for the radio's death
+        order = [n for n in self.children if n.startswith("robot-")] + ["world", "radio", "recorder"]
         for name in order:
             c = self.children.get(name)
             if c and c.alive:
@@ -457,38 +459,41 @@ class LocalRun:
         return out
 
     def execute(self) -> dict:
+        from .summary import write_summary
+
         t0 = time.monotonic()
         failure = None
         interrupted = False
-        try:
-            self.start()
-            self.watch()
-            self.process_stats = self.sample_processes()
-        except RunFailed as exc:
-            failure = str(exc)
-        except KeyboardInterrupt:
-            interrupted = True
-        finally:
-            with _interrupts_ignored():
+        with contextlib.ExitStack() as ending:
+            try:
+                self.start()
+                self.watch()
+                self.process_stats = self.sample_processes()
+            except RunFailed as exc:
+                failure = str(exc)
+            except KeyboardInterrupt:
+                interrupted = True
+            finally:
+                # from here a second Ctrl-C loses nothing: the ordered stop, then the summary
+                # (which reads the whole log: seconds on a large run)
+                ending.enter_context(_interrupts_ignored())
                 self.stop()
-        from .summary import write_summary
-
-        return write_summary(
-            self.rd,
-            self.scenario,
-            wall_time_s=time.monotonic() - t0,
-            failure=failure,
-            interrupted=interrupted,
-            faults=self.faults_done,
-            exit_codes={n: c.popen.returncode for n, c in self.children.items() if c.popen is not None},
-            restarts={n: c.restarts for n, c in self.children.items() if c.restarts},
-        )
+            return write_summary(
+                self.rd,
+                self.scenario,
+                wall_time_s=time.monotonic() - t0,
+                failure=failure,
+                interrupted=interrupted,
+                faults=self.faults_done,
+                exit_codes={n: c.popen.returncode for n, c in self.children.items() if c.popen is not None},
+                restarts={n: c.restarts for n, c in self.children.items() if c.restarts},
+            )
 
 
 @contextlib.contextmanager
 def _interrupts_ignored():
     """SIGINT and SIGTERM ignored (in the main thread; elsewhere none can arrive): a second
-    Ctrl-C must not abort the ordered stop, which STOP_TIMEOUT_S bounds anyway."""
+    Ctrl-C must not abort the ordered stop (which STOP_TIMEOUT_S bounds anyway) or the summary."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -554,10 +559,16 @@ def run(args) -> int:
         for path, sc in runs:
             rc = max(rc, deploy.run_scenario_docker(sc, path))
         return rc
-    def on_sigterm(_signum, _frame):
-        raise KeyboardInterrupt  # SIGTERM stops the run as Ctrl-C does: interrupted, exit 130
 
-    signal.signal(signal.SIGTERM, on_sigterm)
+    def on_interrupt(_signum, _frame):
+        # Ctrl-C, or SIGTERM (which stops the run as Ctrl-C does: interrupted, exit 130); a
+        # second one while this one unwinds to the ordered stop would abort it: ignored
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
+        raise KeyboardInterrupt
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_interrupt)
     worst = 0
     for i, (path, sc) in enumerate(runs):
         if len(runs) > 1:
