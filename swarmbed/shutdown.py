@@ -29,7 +29,10 @@ SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
 
 class Stop:
-    """A stop flag that a signal handler may set: `is_set`, `set` and `wait` as `threading.Event`'s."""
+    """A stop flag that a signal handler may set: `is_set`, `set` and `wait` as `threading.Event`'s.
+
+    One per process, for the process's life: its pipe is never closed (the process's end closes it).
+    """
 
     def __init__(self) -> None:
         self._flag = False
@@ -49,12 +52,15 @@ class Stop:
             pass
 
     def wait(self, timeout: float | None = None) -> bool:
-        """Until stopped or `timeout` seconds have passed; the flag, as `threading.Event.wait` returns it."""
-        if not self._flag:
-            # a signal during select runs the handler and select resumes (PEP 475), then
-            # sees the byte the handler wrote
-            select.select([self._r], [], [], timeout)
-        return self._flag
+        """Until stopped or `timeout` seconds have passed; whether stopped, as `threading.Event.wait` returns it."""
+        if self._flag:
+            return True
+        # a signal during select runs the handler and select resumes (PEP 475), then sees
+        # the byte the handler wrote; a signal caught by another thread (one of Zenoh's)
+        # writes its byte through the wake-up fd (`on_signals`) before the main thread has
+        # run the handler: a readable pipe is a stop either way
+        readable, _, _ = select.select([self._r], [], [], timeout)
+        return self._flag or bool(readable)
 
 
 def on_signals(stop: Stop | None = None, signals=SIGNALS) -> Stop:
@@ -62,4 +68,8 @@ def on_signals(stop: Stop | None = None, signals=SIGNALS) -> Stop:
     stop = Stop() if stop is None else stop
     for sig in signals:
         signal.signal(sig, stop.set)
+    # Python runs handlers in the main thread only; a signal the kernel hands to another
+    # thread would leave a main thread asleep in select: the C-level handler writes to the
+    # pipe too, from whichever thread it runs on
+    signal.set_wakeup_fd(stop._w, warn_on_full_buffer=False)
     return stop

@@ -32,6 +32,11 @@ stop.wait()
 t_end = time.monotonic() + 1.0
 while time.monotonic() < t_end:
     stop.wait(0.001)
+# the rest of a burst that outlasts the second must not kill the interpreter as it exits
+# (Python puts the default handlers back then): what is tested is the waiting above
+import signal
+for sig in shutdown.SIGNALS:
+    signal.signal(sig, signal.SIG_IGN)
 print("stopped", flush=True)
 """
 
