@@ -4,6 +4,7 @@ during the ordered stop does not abort it (every child stopped, summary.json wri
 import json
 import os
 import signal
+import subprocess
 import time
 
 import psutil
@@ -24,6 +25,16 @@ def _exited(p: psutil.Process, timeout_s: float) -> bool:
     return False
 
 
+def _all_stopped(procs: list[psutil.Process], timeout_s: float) -> bool:
+    """Whether every process in `procs` is in the stopped state (SIGSTOP taken)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if all(p.status() == psutil.STATUS_STOPPED for p in procs):
+            return True
+        time.sleep(0.02)  # polling their state: nothing to wait on
+    return False
+
+
 @pytest.mark.timeout(300)
 def test_ctrl_c_twice_with_the_agents_stalled_stops_the_world_cleanly_and_every_child(tmp_path):
     out = tmp_path / "run"
@@ -39,13 +50,14 @@ def test_ctrl_c_twice_with_the_agents_stalled_stops_the_world_cleanly_and_every_
         # stop, not a death: the world must exit 0 (it raised "the radio ... died": exit 1).
         for a in agents:
             a.send_signal(signal.SIGSTOP)
-        time.sleep(0.3)  # the world is now waiting for their answers (the watchdog is 5 s)
+        # every agent stopped: the world waits for their answers within a tick (the watchdog is 5 s)
+        assert _all_stopped(agents, 10), "the agents did not stop on SIGSTOP"
         os.killpg(proc.pid, signal.SIGINT)
         assert _exited(children["world"], 30), "the world did not stop"
         # the launcher is still waiting for the stalled agents: a second Ctrl-C must not abort that
         os.killpg(proc.pid, signal.SIGINT)
-        time.sleep(0.3)
-        assert proc.poll() is None, "a second Ctrl-C aborted the launcher's ordered stop"
+        with pytest.raises(subprocess.TimeoutExpired):
+            proc.wait(timeout=0.5)  # "a second Ctrl-C aborted the launcher's ordered stop" otherwise
         for a in agents:
             a.send_signal(signal.SIGCONT)
         stdout, stderr = proc.communicate(timeout=120)
