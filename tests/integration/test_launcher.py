@@ -1,11 +1,13 @@
 """The launcher over real processes: a whole run, determinism, a server killed mid-run, Ctrl-C."""
 
+import contextlib
 import json
 import os
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import psutil
@@ -68,12 +70,20 @@ def test_lockstep_runs_are_deterministic_and_seeds_matter(tmp_path):
     assert digests[0] != digests[2]
 
 
-def start_long_run(out: Path, **kw) -> subprocess.Popen:
-    """A `swarmbed run` of the minimal scenario that would go on for ten simulated minutes."""
-    return subprocess.Popen(
+@contextlib.contextmanager
+def long_run(out: Path, **kw) -> Iterator[subprocess.Popen]:
+    """A `swarmbed run` of the minimal scenario that would go on for ten simulated minutes;
+    killed on the way out if the test left it running (its children die with it)."""
+    proc = subprocess.Popen(
         [sys.executable, "-m", "swarmbed.cli", "run", "minimal", "--out", str(out), "--duration", "600"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw,
     )
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
 
 
 def wait_until_ticking(proc: subprocess.Popen, out: Path, timeout_s: float = 120.0) -> dict[str, psutil.Process]:
@@ -103,15 +113,11 @@ VERB = {"router": "router", "recorder": "record", "radio": "radio", "world": "wo
 @pytest.mark.parametrize("victim", ["world", "radio", "router", "recorder"])
 def test_a_server_killed_mid_run_stops_the_run_with_a_message(tmp_path, victim):
     out = tmp_path / "run"
-    proc = start_long_run(out)
-    try:
+    with long_run(out) as proc:
         target = wait_until_ticking(proc, out).get(VERB[victim])
         assert target is not None, f"the {victim} never started"
         os.kill(target.pid, signal.SIGKILL)
         stdout, stderr = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
     assert proc.returncode == 1, stdout + stderr
     assert f"the {victim} process died" in stderr
     assert no_leftovers(out) == []
@@ -121,17 +127,13 @@ def test_a_server_killed_mid_run_stops_the_run_with_a_message(tmp_path, victim):
 def test_ctrl_c_mid_run_exits_130_and_stops_every_child(tmp_path):
     out = tmp_path / "run"
     # a terminal of its own: Ctrl-C signals the terminal's foreground process group
-    proc = start_long_run(out, start_new_session=True)
-    try:
+    with long_run(out, start_new_session=True) as proc:
         children = wait_until_ticking(proc, out)
         assert {"router", "record", "radio", "world"} <= children.keys(), sorted(children)
         assert any(name.startswith("agent-") for name in children), sorted(children)
         # what Ctrl-C does: SIGINT to the whole group (the children are in sessions of their own)
         os.killpg(proc.pid, signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
     assert proc.returncode == 130, stdout + stderr
     assert "interrupted" in stderr
     _, alive = psutil.wait_procs(list(children.values()), timeout=10)

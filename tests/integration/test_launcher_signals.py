@@ -9,7 +9,7 @@ import time
 
 import psutil
 import pytest
-from test_launcher import no_leftovers, start_long_run, wait_until_ticking
+from test_launcher import long_run, no_leftovers, wait_until_ticking
 
 
 def _exited(p: psutil.Process, timeout_s: float) -> bool:
@@ -38,37 +38,33 @@ def _all_stopped(procs: list[psutil.Process], timeout_s: float) -> bool:
 @pytest.mark.timeout(300)
 def test_ctrl_c_twice_with_the_agents_stalled_stops_the_world_cleanly_and_every_child(tmp_path):
     out = tmp_path / "run"
-    proc = start_long_run(out, start_new_session=True)
     agents: list[psutil.Process] = []
-    try:
-        children = wait_until_ticking(proc, out)
-        agents = [p for name, p in children.items() if name.startswith("agent-")]
-        assert agents, sorted(children)
-        # Stalled agents (stopped behind the launcher's back) keep the world waiting in its
-        # lockstep barrier and keep the SIGTERM the launcher sends them pending: what the
-        # world hears next is the radio's liveliness token going, after its own SIGTERM. A
-        # stop, not a death: the world must exit 0 (it raised "the radio ... died": exit 1).
-        for a in agents:
-            a.send_signal(signal.SIGSTOP)
-        # every agent stopped: the world waits for their answers within a tick (the watchdog is 5 s)
-        assert _all_stopped(agents, 10), "the agents did not stop on SIGSTOP"
-        os.killpg(proc.pid, signal.SIGINT)
-        assert _exited(children["world"], 30), "the world did not stop"
-        # the launcher is still waiting for the stalled agents: a second Ctrl-C must not abort that
-        os.killpg(proc.pid, signal.SIGINT)
-        with pytest.raises(subprocess.TimeoutExpired):
-            proc.wait(timeout=0.5)  # "a second Ctrl-C aborted the launcher's ordered stop" otherwise
-        for a in agents:
-            a.send_signal(signal.SIGCONT)
+    with long_run(out, start_new_session=True) as proc:
+        try:
+            children = wait_until_ticking(proc, out)
+            agents = [p for name, p in children.items() if name.startswith("agent-")]
+            assert agents, sorted(children)
+            # Stalled agents (stopped behind the launcher's back) keep the world waiting in
+            # its lockstep barrier and keep the SIGTERM the launcher sends them pending: the
+            # world is stopped there, and hears the radio's liveliness token go right after.
+            # A stop, not a death: the world must exit 0 (it raised "the radio ... died").
+            for a in agents:
+                a.send_signal(signal.SIGSTOP)
+            # every agent stopped: the world waits for their answers within a tick (the watchdog is 5 s)
+            assert _all_stopped(agents, 10), "the agents did not stop on SIGSTOP"
+            os.killpg(proc.pid, signal.SIGINT)
+            assert _exited(children["world"], 30), "the world did not stop"
+            # the launcher is still waiting for the stalled agents: a second Ctrl-C must not abort that
+            os.killpg(proc.pid, signal.SIGINT)
+            with pytest.raises(subprocess.TimeoutExpired):
+                proc.wait(timeout=0.5)  # "a second Ctrl-C aborted the launcher's ordered stop" otherwise
+        finally:
+            for a in agents:
+                try:
+                    a.send_signal(signal.SIGCONT)
+                except psutil.Error:
+                    pass
         stdout, stderr = proc.communicate(timeout=120)
-    finally:
-        for a in agents:
-            try:
-                a.send_signal(signal.SIGCONT)
-            except psutil.Error:
-                pass
-        if proc.poll() is None:
-            proc.kill()
     assert proc.returncode == 130, stdout + stderr
     assert no_leftovers(out) == []
     summary = json.loads((out / "summary.json").read_text())
