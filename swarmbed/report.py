@@ -377,6 +377,14 @@ def report(root: Path, plots: bool = True) -> dict:
                 + (f" ({not_compared} not comparable with {len(trials)} trial(s))." if not_compared else "."),
                 "",
             ]
+            n_paper = int(paper_metrics.PAPER["trials"])
+            if len(trials) < n_paper:
+                md += [
+                    f"The paper's figures are over its {n_paper} trials: the extremes over trials "
+                    "(max_abs_y, max and min velocity, attach_max_error) and the spreads come closer to "
+                    f"them with as many (`swarmbed run {sc.name} --trials {n_paper}`).",
+                    "",
+                ]
             if plots:
                 p = plot_fig6(facts, root)
                 md += [f"![Fig. 6]({p.name})", ""]
