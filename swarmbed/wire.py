@@ -93,7 +93,12 @@ CMD_MOTORS_ON = 1 << 0
 CMD_RELEASE = 1 << 1  # detach from the ceiling (or lift off the floor) this tick
 
 
-class _Msg(msgspec.Struct, array_like=True):
+# gc=False on every wire struct: messages are trees of plain values that never take part in
+# a reference cycle, so the cyclic GC need not track them. A 200-robot crowd's sense frames
+# hold 24,000 detections a tick; tracked, they set off 70 young collections a tick in the
+# world and make each robot's decode of its frame 35 % slower (5.5 against 8.5 ms for all
+# 200 frames of the hall, one process).
+class _Msg(msgspec.Struct, array_like=True, gc=False):
     KIND: ClassVar[Kind]
 
 
@@ -105,7 +110,7 @@ class Clock(_Msg):
     state: int  # RunState
 
 
-class IrDetection(msgspec.Struct, array_like=True):
+class IrDetection(msgspec.Struct, array_like=True, gc=False):
     emitter_id: int
     range_m: float
     bearing_rad: float  # in the observer's frame, clockwise positive (paper, eq. 2)
@@ -152,7 +157,7 @@ class Tx(_Msg):
     payload: bytes
 
 
-class RxPacket(msgspec.Struct, array_like=True):
+class RxPacket(msgspec.Struct, array_like=True, gc=False):
     sender_id: int  # set by the radio emulator from the key it came in on: not forgeable
     medium: int
     dest: int
@@ -190,7 +195,7 @@ class Barrier(_Msg):
     n_tx: list[int]
 
 
-class RobotTruth(msgspec.Struct, array_like=True):
+class RobotTruth(msgspec.Struct, array_like=True, gc=False):
     robot_id: int
     x_m: float
     y_m: float
