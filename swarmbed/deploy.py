@@ -710,7 +710,7 @@ class ContainerFaults:
         self.tick = 0
         self.frozen: set[int] = set()
         # (monotonic due, action, robots, the event's kind, its detail): thaws and returns
-        self.later: list[tuple[float, str, list[int], str, dict]] = []
+        self.later: list[faults.Later] = []
         self.session = bus.open_session([endpoint], credentials.load_secret(rd.secret("control")))
         self.events = bus.publisher(self.session, self.keys.events)
         self.todo: queue.Queue = queue.Queue()
@@ -745,7 +745,7 @@ class ContainerFaults:
         import queue
 
         while True:
-            due = min((e[0] for e in self.later), default=None)
+            due = min((e.due for e in self.later), default=None)
             try:
                 item = self.todo.get(timeout=None if due is None else max(0.0, due - time.monotonic()))
             except queue.Empty:
@@ -786,8 +786,8 @@ class ContainerFaults:
         if p.kind == "freeze":
             self._docker("freeze", p.robots)
             if p.freeze_s is not None:
-                self.later.append((time.monotonic() + p.freeze_s, "thaw", list(p.robots), "freeze",
-                                   {"active": False, "index": p.index}))
+                self.later.append(faults.Later(time.monotonic() + p.freeze_s, "thaw", list(p.robots), "freeze",
+                                               {"active": False, "index": p.index}))
             self._log("freeze", p.robots, p.tick, index=p.index, frozen_s=p.freeze_s)
         elif p.kind == "kill":
             killed = self._docker("kill", p.robots)
@@ -802,13 +802,14 @@ class ContainerFaults:
         for action in f.now:
             self._docker(action, f.robots)
         self._log(f.kind, f.robots, self._now(), **f.start_detail())
-        if f.later is not None:
-            self.later.append((time.monotonic() + f.duration_s, f.later, list(f.robots), f.kind, f.end_detail()))
+        step = f.later_step(f.robots, time.monotonic())
+        if step is not None:
+            self.later.append(step)
 
     def _due(self) -> None:
-        for _, action, robots, kind, detail in faults.pop_due(self.later, time.monotonic()):
-            self._docker(action, robots)
-            self._log(kind, robots, self._now(), **detail)
+        for step in faults.pop_due(self.later, time.monotonic()):
+            self._docker(step.action, step.robots)
+            self._log(step.kind, step.robots, self._now(), **step.detail)
 
     def _log(self, kind: str, robots, tick: int, account: dict | None = None, **detail) -> None:
         """The fault as an event on the log, and in `done` (plus `account`: what docker said)."""

@@ -55,6 +55,7 @@ import json
 import secrets
 import threading
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -205,9 +206,19 @@ def control_duration_ticks(c: wire.Control) -> int | None:
 # -- live process faults: what either launcher does -------------------------------------
 
 
-def pop_due(later: list[tuple], now: float) -> list[tuple]:
-    """The entries of `later` (each starting with its monotonic due time) due by `now`, taken out of it."""
-    due = [e for e in later if e[0] <= now]
+class Later(NamedTuple):
+    """A fault's second step, done after its wall-clock duration: a freeze's thaw, a restart's return."""
+
+    due: float  # time.monotonic()
+    action: str  # "thaw" or "respawn"
+    robots: list[int]
+    kind: str  # the fault's kind, for its event
+    detail: dict  # the event's detail when it is done
+
+
+def pop_due(later: list[Later], now: float) -> list[Later]:
+    """The steps of `later` due by `now`, taken out of it."""
+    due = [e for e in later if e.due <= now]
     for e in due:
         later.remove(e)
     return due
@@ -255,6 +266,12 @@ class LiveProcessFault:
     def end_detail(self) -> dict:
         """`detail(kind, **this)` of the event when `later` is done (a freeze's thaw, a restart's return)."""
         return {"live": True, "control_id": self.control_id, "active": False}
+
+    def later_step(self, robots, now: float) -> Later | None:
+        """The `later` step for `robots` (those `now` changed), due `duration_s` after `now`; None: nothing later."""
+        if self.later is None:
+            return None
+        return Later(now + self.duration_s, self.later, list(robots), self.kind, self.end_detail())
 
 
 def add_arguments(p):

@@ -161,8 +161,7 @@ class LocalRun:
         self.finished = False
         self.stopping = threading.Event()
         self.faults_done: list[dict] = []
-        # what is due after a fault's wall-clock duration: (monotonic due, action, robots, kind, event detail)
-        self.later: list[tuple[float, str, list[int], str, dict]] = []
+        self.later: list[faults.Later] = []  # what is due after a fault's wall-clock duration
         self.plan = self._plan()  # a bad [[faults]] entry fails here, before anything starts
         self.session = None
         self.py = [sys.executable, "-m", "swarmbed.cli"]
@@ -322,8 +321,8 @@ class LocalRun:
         elif action == "freeze":
             frozen = self._signal_robots("freeze", p.robots)
             if p.freeze_s is not None:
-                self.later.append((time.monotonic() + p.freeze_s, "thaw", frozen, "freeze",
-                                   {"active": False, "index": p.index, "live": False, "control_id": ""}))
+                self.later.append(faults.Later(time.monotonic() + p.freeze_s, "thaw", frozen, "freeze",
+                                               {"active": False, "index": p.index, "live": False, "control_id": ""}))
             self._log_fault("freeze", p.robots, p.tick, index=p.index, frozen_s=p.freeze_s)
 
     def do_live(self, c: wire.Control) -> None:
@@ -333,14 +332,15 @@ class LocalRun:
         robots = list(f.robots)
         changed = {action: self._signal_robots(action, robots) for action in f.now}
         self._log_fault(f.kind, robots, self.tick, **f.start_detail())
-        if f.later is not None:  # a freeze thaws what it froze; a restart brings back what it killed
-            self.later.append((time.monotonic() + f.duration_s, f.later, changed.get("freeze", robots), f.kind,
-                               f.end_detail()))
+        # a freeze thaws what it froze; a restart brings back what it killed
+        step = f.later_step(changed.get("freeze", robots), time.monotonic())
+        if step is not None:
+            self.later.append(step)
 
     def _due_by_wall_clock(self) -> None:
-        for _, action, robots, kind, detail in faults.pop_due(self.later, time.monotonic()):
-            self._signal_robots(action, robots)
-            self._log_fault(kind, robots, self.tick, **detail)
+        for step in faults.pop_due(self.later, time.monotonic()):
+            self._signal_robots(step.action, step.robots)
+            self._log_fault(step.kind, step.robots, self.tick, **step.detail)
 
     # -- the run ---------------------------------------------------------------------
 

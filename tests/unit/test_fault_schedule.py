@@ -268,7 +268,17 @@ def test_no_faults_no_holes():
 
 
 def test_pop_due_takes_out_what_is_due_and_leaves_the_rest_in_order():
-    later = [(3.0, "thaw"), (1.0, "respawn"), (2.0, "thaw"), (5.0, "respawn")]
-    assert faults.pop_due(later, 2.0) == [(1.0, "respawn"), (2.0, "thaw")]
-    assert later == [(3.0, "thaw"), (5.0, "respawn")]
+    def step(due, action):
+        return faults.Later(due, action, [1], "freeze" if action == "thaw" else "restart", {})
+
+    later = [step(3.0, "thaw"), step(1.0, "respawn"), step(2.0, "thaw"), step(5.0, "respawn")]
+    assert faults.pop_due(later, 2.0) == [step(1.0, "respawn"), step(2.0, "thaw")]
+    assert later == [step(3.0, "thaw"), step(5.0, "respawn")]
     assert faults.pop_due(later, 0.5) == [] and len(later) == 2
+
+
+def test_a_live_freeze_thaws_later_and_a_live_kill_has_nothing_later():
+    freeze = faults.LiveProcessFault("freeze", (2, 3), "c1", 1.5)
+    assert freeze.later_step([3], 10.0) == faults.Later(11.5, "thaw", [3], "freeze", freeze.end_detail())
+    assert faults.LiveProcessFault("kill", (2,), "c2", None).later_step([2], 10.0) is None
+    assert faults.LiveProcessFault("restart", (2,), "c3", None).later_step([2], 10.0) is None  # back at once
