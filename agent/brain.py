@@ -409,7 +409,7 @@ class ExplorerRole:
                 self.mode = "down"
             elif now >= self.launch_s and fix and self.waypoints.active:
                 self.mode = "takeoff"
-                z = self.waypoints.target_b()[2]
+                z = float(self.waypoints.target_b()[2])  # a float, not a numpy scalar, in the altitude loop
                 self.h_target = self.beacons[self.ref].height_m + z if not self.waypoints.current.hold_z else a.cruise_m
                 self.h_ref = sense.altitude_m
                 self.altitude.reset()
