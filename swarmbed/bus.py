@@ -76,7 +76,6 @@ class BusError(RuntimeError):
     def __init__(self, summary: str, zenoh_reason: str = ""):
         super().__init__(f"{summary} [{zenoh_reason}]" if zenoh_reason else summary)
         self.summary = summary
-        self.zenoh_reason = zenoh_reason
 
 
 def init_log() -> None:

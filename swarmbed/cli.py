@@ -28,8 +28,8 @@ VERBS: dict[str, tuple[str, str]] = {
 }
 
 # What a user can fix: cli.main prints these as `swarmbed VERB: error: ...` and exits 2;
-# anything else is a bug and keeps its traceback. (ConfigError is the scenario's own.)
-USER_ERRORS = (UserError, FileNotFoundError)  # schema.ConfigError is a UserError
+# anything else is a bug and keeps its traceback (schema.ConfigError is a UserError).
+USER_ERRORS = (UserError, FileNotFoundError)
 
 EPILOG = """examples:
   swarmbed run paper_corridor --out runs/corridor

@@ -351,7 +351,7 @@ def check_live_order(msg: wire.Control, rd: rundir.RunDir) -> str:
                         f"from {rd.scenario})")
     if rd.finished:
         raise UserError(f"the run in {rd.path} is over ({rd.summary.name} is written): faults go to a live run")
-    endpoint = json.loads((rd.path / "run.json").read_text()).get("endpoint")
+    endpoint = rd.meta.get("endpoint")
     if not endpoint:
         raise UserError(f"the run in {rd.path} has no router yet ({rd.path / 'run.json'} names no endpoint): "
                         "is it starting?")

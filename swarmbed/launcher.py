@@ -36,7 +36,7 @@ import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from . import bus, cli_types, credentials, faults, rundir, wire
+from . import bus, cli_types, credentials, faults, rundir, shutdown, wire
 from .scenario import TICK_HZ, Scenario, load
 from .schema import ConfigError
 
@@ -497,7 +497,7 @@ def _interrupts_ignored():
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    saved = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
+    saved = {sig: signal.signal(sig, signal.SIG_IGN) for sig in shutdown.SIGNALS}
     try:
         yield
     finally:
@@ -563,11 +563,11 @@ def run(args) -> int:
     def on_interrupt(_signum, _frame):
         # Ctrl-C, or SIGTERM (which stops the run as Ctrl-C does: interrupted, exit 130); a
         # second one while this one unwinds to the ordered stop would abort it: ignored
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in shutdown.SIGNALS:
             signal.signal(sig, signal.SIG_IGN)
         raise KeyboardInterrupt
 
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in shutdown.SIGNALS:
         signal.signal(sig, on_interrupt)
     worst = 0
     for i, (path, sc) in enumerate(runs):

@@ -83,6 +83,11 @@ class RunDir:
         """The run is over: the launcher writes summary.json when everything has stopped."""
         return self.summary.exists()
 
+    @property
+    def meta(self) -> dict:
+        """run.json: the run's name, clock, seed, and once it runs its router endpoint and backend."""
+        return json.loads((self.path / "run.json").read_text())
+
     def part(self, name: str) -> dict:
         p = self.parts / f"{name}.json"
         return json.loads(p.read_text()) if p.exists() else {}
@@ -145,10 +150,9 @@ def remove_outputs(path: str | Path) -> list[Path]:
 
 def update_meta(rd: RunDir, **fields) -> dict:
     """Add fields to run.json (the router endpoint, the backend) for `swarmbed fault` and others."""
-    meta_path = rd.path / "run.json"
-    meta = json.loads(meta_path.read_text())
+    meta = rd.meta
     meta.update(fields)
-    meta_path.write_text(json.dumps(meta, indent=2) + "\n")
+    (rd.path / "run.json").write_text(json.dumps(meta, indent=2) + "\n")
     return meta
 
 

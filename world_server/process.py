@@ -238,7 +238,7 @@ class WorldServer:
                     self.dead_gen[k] = self.inbox.born.get(k, 0)
                     self._pending_removal.append(k)
             elif who == "radio" and not self.stop.is_set():
-                # while stopping, the launcher stops the radio just before the world: its
+                # while stopping, the launcher stops the radio right after the world: its
                 # token going then is that stop (this raised, and a clean Ctrl-C exited 1)
                 raise RuntimeError("the radio emulator's liveliness token vanished: it died")
 
