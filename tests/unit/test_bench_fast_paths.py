@@ -17,14 +17,18 @@ from swarmbed.wire import Medium
 
 
 @pytest.mark.parametrize("rays", [3, 40, 2500])  # both sides of the broadcast threshold (rays × walls)
-def test_wall_count_matches_the_shared_geometry_on_both_paths(rays):
+def test_wall_count_matches_the_shared_geometry_on_both_paths(rays, monkeypatch):
+    # below the threshold walls_crossed is `crossings` itself: force the wall-at-a-time path
+    # for every case, so that the small ones (touching ends, parallel walls) test it too
+    threshold = geometry._BROADCAST_TESTS
+    monkeypatch.setattr(geometry, "_BROADCAST_TESTS", 0)
     for seed in range(40):
         rng = np.random.default_rng(seed)
         # a coarse grid makes touching end points, collinear and parallel cases common
         grid = rng.integers(0, 6, size=(rays, 4)).astype(float) if seed % 2 else rng.uniform(0, 5, (rays, 4))
         walls = rng.integers(0, 6, size=(int(rng.integers(1, 12)) + (7 if rays == 2500 else 0), 4)).astype(float)
         p, q = grid[:, :2], grid[:, 2:]
-        assert (rays * len(walls) <= geometry._BROADCAST_TESTS) == (rays < 2500)
+        assert (rays * len(walls) <= threshold) == (rays < 2500)
         assert np.array_equal(walls_crossed(p, q, walls), geometry.crossings(p, q, walls).sum(axis=1)), seed
 
 
@@ -122,9 +126,10 @@ def test_proximity_tests_only_the_rays_that_can_hit_and_finds_what_every_ray_fin
         assert np.array_equal(fast, slow), seed
 
 
-def test_occlusion_matches_the_shared_geometry_on_both_paths():
+def test_occlusion_matches_the_shared_geometry_on_both_paths(monkeypatch):
     from swarmbed.geometry import _BROADCAST_TESTS, line_of_sight
 
+    monkeypatch.setattr(geometry, "_BROADCAST_TESTS", 0)  # the wall-at-a-time path for the small cases too
     for lines in (50, 5000):
         for seed in range(30):
             rng = np.random.default_rng(seed)
