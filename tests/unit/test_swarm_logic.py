@@ -268,6 +268,14 @@ class PureFloor:
         self.inbox[k] = []
         return k
 
+    def kill(self, k) -> np.ndarray:
+        """Robot k dies where it hangs: it sends nothing, and a dead robot emits no IR. Its place."""
+        self.silent.add(k)
+        xy = self.xy.pop(k)
+        for table in (self.z, self.logic, self.inbox):
+            del table[k]
+        return xy
+
     def hears(self, k, j):
         key = (min(k, j), max(k, j), tuple(self.xy[k]), tuple(self.xy[j]))
         if key not in self._links:  # beacons do not move: a link is computed once
@@ -472,10 +480,7 @@ def test_a_killed_beacon_leaves_a_hole_that_is_refilled_in_place():
     floor.run(2.0)
     floor.deploy(15)
     victim = next(k for k in sorted(floor.xy) if np.allclose(floor.xy[k], (6.0, 6.0)))
-    floor.silent.add(victim)  # killed: it sends nothing, and a dead robot emits no IR
-    hole = floor.xy.pop(victim)
-    for table in (floor.z, floor.logic, floor.inbox):
-        del table[victim]
+    hole = floor.kill(victim)
     floor.run(P.silent_neighbour_s + 1.0)
     guides = [g for g in floor.logic if g in floor.xy and g != 0 and floor.logic[g].holes]
     assert guides, "no neighbour noticed the silence"
@@ -498,10 +503,7 @@ def test_without_hole_refilling_a_lost_neighbour_is_only_forgotten():
     floor.run(2.0)
     floor.deploy(15)
     victim = next(k for k in sorted(floor.xy) if np.allclose(floor.xy[k], (6.0, 6.0)))
-    floor.silent.add(victim)
-    floor.xy.pop(victim)
-    for table in (floor.z, floor.logic, floor.inbox):
-        del table[victim]
+    floor.kill(victim)
     floor.run(P.silent_neighbour_s + 1.0)
     assert not any(lg.holes for lg in floor.logic.values())
     assert all(victim not in lg.hops.neighbours.by_id for lg in floor.logic.values())
@@ -534,10 +536,7 @@ def test_a_hole_is_refilled_beyond_the_lost_robot_unless_a_wall_is_near_behind_i
     floor.deploy(2)
     victim = min((k for k in floor.xy if k != 0), key=lambda k: np.hypot(*(floor.xy[k] - (6.0, 2.0))))
     assert np.hypot(*(floor.xy[victim] - (6.0, 2.0))) < 0.3
-    floor.silent.add(victim)
-    hole = floor.xy.pop(victim)
-    for table in (floor.z, floor.logic, floor.inbox):
-        del table[victim]
+    hole = floor.kill(victim)
     floor.run(P.silent_neighbour_s + 1.0)
     assert floor.logic[0].holes
     k = floor.place_next()
