@@ -277,7 +277,9 @@ def subscribe_msgs(
 
     A sample that does not decode (`wire.WireError` from the body, or from the callback
     while it reads the key) is dropped with one warning and `on_malformed()` (to count it);
-    it never reaches the callback and never ends the subscription (DESIGN.md §2).
+    it never reaches the callback and never ends the subscription (DESIGN.md §2). Any
+    `WireError` the callback raises counts so: a callback that decodes or parses more of the
+    sample (the key's robot id) is judging the same sample; one that encodes must not let it out.
 
     The callback runs on the Python thread zenoh-python hands each sample to, not on
     Zenoh's network thread (`indirect=False`): tried for issue 9 (one wake-up less per
