@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
 import secrets as _secrets
 import time
 from dataclasses import dataclass
@@ -149,10 +150,16 @@ def remove_outputs(path: str | Path) -> list[Path]:
 
 
 def update_meta(rd: RunDir, **fields) -> dict:
-    """Add fields to run.json (the router endpoint, the backend) for `swarmbed fault` and others."""
+    """Add fields to run.json (the router endpoint, the backend) for `swarmbed fault` and others.
+
+    Written whole and renamed into place: a reader (`swarmbed fault`, a test watching the
+    run) that opens run.json while it is rewritten sees the old file or the new one, never
+    an empty one (a truncating write let a watcher read "" and fail on the JSON)."""
     meta = rd.meta
     meta.update(fields)
-    (rd.path / "run.json").write_text(json.dumps(meta, indent=2) + "\n")
+    tmp = rd.path / "run.json.tmp"
+    tmp.write_text(json.dumps(meta, indent=2) + "\n")
+    os.replace(tmp, rd.path / "run.json")
     return meta
 
 
