@@ -3,7 +3,7 @@
 #
 # The build context is not the repository: `swarmbed deploy image` writes it (or
 # `swarmbed deploy image --context-only DIR`), with
-#   requirements.txt   the runtime dependencies, pinned to the venv the tests ran in
+#   requirements.txt   the runtime dependencies, pinned by the checkout's constraints.txt (the lock)
 #   wheels/            a wheel for each of them (installed with --no-index: no network needed)
 #   project/           the project's own wheel
 # Where a registry is reachable:  docker build --build-arg BASE_IMAGE=python:3.11-slim -t swarmbed:X DIR

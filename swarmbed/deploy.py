@@ -277,6 +277,27 @@ def runtime_requirements(dist: str = "swarmbed", leave_out: Iterable[str] = ()) 
     return [f"{n}=={v}" for n, v in sorted(pins.items())]
 
 
+def locked_pins(pins: list[str], lock: Path) -> list[str]:
+    """`pins` with each version taken from the lock file (`constraints.txt`, `name==version`
+    a line): the image installs what `make test` and CI installed, whatever this venv holds.
+    A runtime dependency the lock does not name is an error: the lock is stale."""
+    from packaging.utils import canonicalize_name
+
+    locked = {}
+    for line in lock.read_text().splitlines():
+        line = line.split("#", 1)[0].strip()
+        if "==" in line:
+            name, version = line.split("==", 1)
+            locked[canonicalize_name(name)] = version.strip()
+    out = []
+    for pin in pins:
+        name = pin.split("==")[0]
+        if name not in locked:
+            raise DeployError(f"{lock}: no pin for {name}, a runtime dependency: regenerate it with `make lock`")
+        out.append(f"{name}=={locked[name]}")
+    return out
+
+
 def _wheel_matches(path: Path, pin: str) -> bool:
     from packaging.utils import canonicalize_name, parse_wheel_filename
 
@@ -346,10 +367,12 @@ def write_context(context: Path, cache: Path, source: Path = REPO) -> Path:
         shutil.rmtree(context)
     (context / "wheels").mkdir(parents=True)
     pins = runtime_requirements(leave_out=IMAGE_LEAVES_OUT)
+    if (source / "constraints.txt").exists():
+        pins = locked_pins(pins, source / "constraints.txt")
     for w in ensure_wheels(pins, cache / "wheels"):
         _link_or_copy(w, context / "wheels" / w.name)
     (context / "requirements.txt").write_text(
-        f"# the runtime closure of swarmbed but {', '.join(IMAGE_LEAVES_OUT)}, pinned to the venv the tests ran in\n" + "\n".join(pins) + "\n"
+        f"# the runtime closure of swarmbed but {', '.join(IMAGE_LEAVES_OUT)}, pinned by constraints.txt\n" + "\n".join(pins) + "\n"
     )
     build_project_wheel(context / "project", cache, source)
     shutil.copy2(DEPLOY_DIR / "Dockerfile", context / "Dockerfile")

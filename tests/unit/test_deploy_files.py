@@ -295,6 +295,19 @@ def test_runtime_requirements_pin_the_venv():
     assert all(image[n] == pins[n] for n in image)
 
 
+def test_image_pins_come_from_the_lock(tmp_path):
+    lock = tmp_path / "constraints.txt"
+    lock.write_text("# a lock\nNumPy==1.0.0\neclipse_zenoh==0.9  # old\n")
+    assert deploy.locked_pins(["numpy==2.4.6", "eclipse-zenoh==1.10.2"], lock) == [
+        "numpy==1.0.0", "eclipse-zenoh==0.9"]
+    with pytest.raises(deploy.DeployError, match="no pin for scipy.*make lock"):
+        deploy.locked_pins(["scipy==1.17.1"], lock)
+    # the shipped lock names every runtime dependency of the image
+    shipped = Path(deploy.__file__).resolve().parents[1] / "constraints.txt"
+    image = deploy.runtime_requirements(leave_out=deploy.IMAGE_LEAVES_OUT)
+    assert deploy.locked_pins(image, shipped) == image  # and this venv was installed from it
+
+
 def test_fault_plan_is_the_launchers(tmp_path):
     """Containers lose the same robots at the same ticks as local processes do: one schedule."""
     from swarmbed import faults
