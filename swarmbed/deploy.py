@@ -9,7 +9,7 @@ The image. No registry is reachable where this project is built, so the base ima
 from Debian's own packages: `mmdebstrap` writes a bookworm root file system with python3
 into a tarball and `docker import` turns it into `swarmbed-base:<key>`, the key being a hash
 of that recipe. The project's runtime dependencies — pinned to exactly the versions of the
-venv the tests ran in, less the viewer and the plots, which no process of a run imports
+lock, constraints.txt, that `make test` installs, less the viewer and the plots, which no process of a run imports
 (`IMAGE_LEAVES_OUT`) — are fetched once into a wheel cache on the host, copied into the
 build context and installed with `pip install --no-index`. Layers: the dependencies in one
 (cached until a pin changes), the project's own wheel in the next (a code change rebuilds
