@@ -18,6 +18,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "report": ("swarmbed.report", "metrics and plots of a run folder or a folder of trials"),
     "replay": ("swarmbed.replay", "turn a run's MCAP log into a Rerun recording (or open the viewer)"),
     "bench": ("swarmbed.bench", "the scaling benchmark: real-time factor, latency, CPU and memory against N"),
+    "scenario": ("swarmbed.floorplan", "generate scenarios: office floors drawn from a seed"),
     "deploy": ("swarmbed.deploy", "container image, compose files and cluster manifests"),
     "fault": ("swarmbed.faults", "inject a fault into a live run"),
     "router": ("swarmbed.router", "the Zenoh router of a run, with authentication and the access-control list"),
