@@ -268,7 +268,7 @@ def generate(seed: int, size_m: tuple[float, float] = DEFAULT_SIZE_M, kind: str 
         end = min(x1 for _a, x1 in runs["south"] + runs["north"])
         if end - lobby - ccw >= 2 * ROOM_SIDE_M[0]:
             xc = float(rng.uniform(lobby + ROOM_SIDE_M[0], end - ROOM_SIDE_M[0] - ccw))
-            for side, (ylo, yhi, yc) in bands.items():
+            for side, (ylo, yhi, _yc) in bands.items():
                 spaces.append(Space(f"cross-{side}", "cross", (xc, ylo, xc + ccw, yhi)))
                 gaps[side].append((xc, xc + ccw))
                 walls += [(xc, ylo, xc, yhi), (xc + ccw, ylo, xc + ccw, yhi)]
@@ -296,7 +296,7 @@ def generate(seed: int, size_m: tuple[float, float] = DEFAULT_SIZE_M, kind: str 
                 break
 
     count = 0
-    for side, (ylo, yhi, yc) in bands.items():
+    for side, (ylo, yhi, _yc) in bands.items():
         boxes = [(a, b, "room") for a, b in rooms[side]]
         if hall and hall[0] == side:
             boxes.append((hall[1], hall[2], "hall"))
@@ -332,12 +332,18 @@ def add_arguments(p) -> None:
     g.add_argument("--duration", type=float, default=600.0, help="simulated seconds (default 600)")
     g.add_argument("-o", "--out", required=True, help="the scenario file to write")
     g.add_argument("--plot", action="store_true", help="also write the plan as a PNG beside it (FILE.png)")
+    from . import floor_sweep
+
+    floor_sweep.add_arguments(sub)
 
 
 def run(args) -> int:
     from pathlib import Path
 
-    from . import scenario
+    from . import floor_sweep, scenario
+
+    if args.action == "sweep":
+        return floor_sweep.run(args)
 
     floor = generate(args.seed, parse_size(args.size), args.kind)
     if not (math.isfinite(args.duration) and args.duration > 0):

@@ -1,0 +1,35 @@
+"""Generated floors through the swarm in-process: the sweep's bookkeeping on a short run.
+
+The coverage targets of generated floors (median >= 0.9 over 20 floors of 40 robots and
+600 s) are a benchmark-sized run (`swarmbed scenario sweep`), not a CI test; here a short
+sweep checks what it measures against the truth it measured it from.
+"""
+
+from __future__ import annotations
+
+import json
+
+from swarmbed import floor_sweep, floorplan
+from swarmbed.cli import main
+
+
+def test_a_short_run_on_a_generated_floor_measures_what_happened():
+    r = floor_sweep.run_floor(seed=4, robots=6, duration_s=12.0)
+    f = floorplan.generate(4)
+    assert r.name == f.name and r.rooms == len(f.rooms) and r.robots == 6
+    assert len(r.curve) == 12 and all(b >= a for a, b in zip(r.curve, r.curve[1:], strict=False))
+    assert 0.0 < r.curve[0] <= r.coverage <= 1.0  # the base alone sees part of the lobby from the start
+    assert r.crashes == {}  # nobody hits a wall on a floor nobody tuned for
+    assert r.rooms_visited + len(r.rooms_missed) == r.rooms
+    assert r.t90_s is None or r.coverage >= 0.9
+
+
+def test_the_sweep_verb_writes_its_table_json_and_plot(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    assert main(["scenario", "sweep", "office", "--seeds", "2", "--robots", "4", "--duration", "3",
+                 "--jobs", "1", "--out", str(out)]) == 0
+    data = json.loads((out / "sweep.json").read_text())
+    assert data["summary"]["floors"] == 1 and data["floors"][0]["seed"] == 2
+    assert (out / "coverage.png").stat().st_size > 5_000
+    assert "| 2 |" in (out / "sweep.md").read_text() and "median coverage" in capsys.readouterr().out
+    assert main(["scenario", "sweep", "office", "--seeds", "x", "--out", str(out)]) == 2
