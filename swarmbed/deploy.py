@@ -4,6 +4,7 @@
     swarmbed deploy compose SCENARIO -o FILE      run folder + compose file for one machine
     swarmbed deploy up FILE                       run that compose file to the end, then clean up
     swarmbed deploy manifests SCENARIO -o DIR     Kubernetes manifests for several hosts (zones)
+    swarmbed deploy stack SCENARIO -o DIR [--up]  a Docker Swarm stack for several hosts (swarmbed/stack.py)
 
 The image. No registry is reachable where this project is built, so the base image is made
 from Debian's own packages: `mmdebstrap` writes a bookworm root file system with python3
@@ -61,6 +62,7 @@ EPILOG = """examples:
   docker compose -f runs/corridor-docker/compose.yaml up --abort-on-container-exit --exit-code-from world
   swarmbed deploy up runs/corridor-docker/compose.yaml   # the same, but robots may be killed on purpose
   swarmbed deploy manifests office --robots 20 --zones 2 -o runs/k8s
+  swarmbed deploy stack hall --robots 12 --zones 2 -o runs/hall-swarm --up   # on Docker Swarm mode
 """
 
 REPO = Path(__file__).resolve().parent.parent
@@ -722,13 +724,16 @@ class ContainerFaults:
     stays reproducible however late `docker kill` lands.
     """
 
-    def __init__(self, rd: RunDir, plan: list[faults.Planned], endpoint: str):
+    def __init__(self, rd: RunDir, plan: list[faults.Planned], endpoint: str,
+                 act: Callable[[str, str, Iterable[int]], list[str]] | None = None):
         import queue
         import threading
 
         from . import bus, credentials, wire
 
         self.rd, self.plan, self.done = rd, list(plan), []
+        # what a fault does to a robot: compose's containers (docker_fault) or a stack's tasks (stack.swarm_fault)
+        self.act = act or docker_fault
         self.keys = wire.Keys(rd.run)
         self.tick = 0
         self.frozen: set[int] = set()
@@ -792,7 +797,7 @@ class ContainerFaults:
         done = {}
         for k in robots:
             try:
-                done[k] = docker_fault(self.rd.run, action, [k])[0]
+                done[k] = self.act(self.rd.run, action, [k])[0]
             except DeployError as exc:
                 _say(f"fault {action} robot {k}: {exc}")
         if action == "freeze":
@@ -1269,6 +1274,9 @@ def add_arguments(p) -> None:
     man.add_argument("-o", "--output", required=True, help="folder for swarmbed.yaml, secrets.yaml and run/")
     man.add_argument("--namespace", default="swarmbed")
     man.add_argument("--storage-class", default=None)
+    from . import stack
+
+    stack.add_arguments(sub, _scenario_args)
 
 
 def _scenario(args) -> Scenario:
@@ -1327,4 +1335,8 @@ def _dispatch(args) -> int:
                                 namespace=args.namespace, storage_class=args.storage_class)
         print("wrote " + ", ".join(str(p) for p in paths) + "; label each host: kubectl label node NODE swarmbed.io/zone=Z")
         return 0
+    if args.what == "stack":
+        from . import stack
+
+        return stack.run_cli(args)
     raise DeployError(f"unknown deploy step {args.what!r}")

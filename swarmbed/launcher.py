@@ -68,7 +68,7 @@ def add_arguments(p):
     p.add_argument("--out", default=None,
                    help="the run folder (default runs/<scenario>-<time>); an earlier run there is replaced: "
                         "the files swarmbed wrote for it are removed first, others are kept")
-    p.add_argument("--backend", choices=("local", "docker"), default="local")
+    p.add_argument("--backend", choices=("local", "docker", "swarm"), default="local")
     p.add_argument("--view", action="store_true", help="stream the live run to a Rerun viewer, if one is reachable")
     p.add_argument("--listen", default=None, help="router endpoint (default: a free loopback port)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -559,6 +559,10 @@ def run(args) -> int:
         for path, sc in runs:
             rc = max(rc, deploy.run_scenario_docker(sc, path))
         return rc
+    if args.backend == "swarm":  # a stack on Docker Swarm mode (one zone; `deploy stack --zones` for more)
+        from . import stack
+
+        return max(stack.run_scenario_swarm(sc, path) for path, sc in runs)
 
     def on_interrupt(_signum, _frame):
         # Ctrl-C, or SIGTERM (which stops the run as Ctrl-C does: interrupted, exit 130); a
