@@ -239,17 +239,25 @@ def swarm_for_run() -> Iterator[bool]:
     None there: a one-node swarm on loopback (`docker swarm init`; its control port a free
     one of 127.0.0.1, not 0.0.0.0:2377), left again afterwards (`docker swarm leave
     --force`), with the docker_gwbridge network the engine made for it. One there: used
-    as it is, and nothing of it is changed but the stack itself.
+    as it is, and nothing of it is changed but the stack itself (and a docker_gwbridge the
+    engine made for the run's tasks, when no one else uses it by the end).
     """
     state, manager = swarm_state()
     if state == "active" and not manager:
         raise DeployError("this node is a swarm worker: deploy from a manager (docker node ls there)")
     if state not in ("active", "inactive"):
         raise DeployError(f"the swarm of this node is {state!r}: fix it first (docker info; docker swarm leave --force)")
-    if state == "active":
-        yield False
-        return
     had_gwbridge = bool(_networks_named("docker_gwbridge"))
+    if state == "active":
+        try:
+            yield False
+        finally:
+            # the engine makes docker_gwbridge when a node first runs a task: one the run made,
+            # that nothing else uses by now, goes with it (the engine refuses one in use)
+            if not had_gwbridge:
+                for net in _networks_named("docker_gwbridge"):
+                    _docker("network", "rm", net)
+        return
     addr = f"127.0.0.1:{_free_port()}"
     _run(["docker", "swarm", "init", "--advertise-addr", addr, "--listen-addr", addr],
          what="docker swarm init", fix="docker info must answer; `docker swarm leave --force` undoes a half-made one")
@@ -579,9 +587,14 @@ def execute_stack(stack_file: str | Path, run_dir: str | Path | None = None, tim
             later = [s for s in spec["services"] if s not in routers]
             override = deploy._dump([{"version": STACK_VERSION,
                                       "services": {s: {"deploy": {"replicas": 0}} for s in later}}])
-            _run(["docker", "stack", "deploy", "--resolve-image", "never", "-c", str(stack_file), "-c", "-", stack],
-                 what="docker stack deploy", input=override, timeout=300,
-                 fix="docker stack ps --no-trunc " + stack)
+            out = _run(["docker", "stack", "deploy", "--resolve-image", "never", "-c", str(stack_file), "-c", "-", stack],
+                       what="docker stack deploy", input=override, timeout=300,
+                       fix="docker stack ps --no-trunc " + stack)
+            # what the engine would not take from the file (`Ignoring unsupported options: ...`)
+            ignored = [ln.strip() for ln in (out.stdout + out.stderr).splitlines() if "gnoring" in ln]
+            for line in ignored:
+                _say(f"docker stack deploy: {line}")
+            rundir.update_meta(rd, stack_deploy_ignored=ignored)
             phases["deploy"] = time.monotonic() - t
             wait_tasks(stack, routers, ("running",), start_timeout_s, "the routers")  # running: healthy
             _relay, endpoint = start_relay(run, meta["image"])
