@@ -239,25 +239,19 @@ def swarm_for_run() -> Iterator[bool]:
     None there: a one-node swarm on loopback (`docker swarm init`; its control port a free
     one of 127.0.0.1, not 0.0.0.0:2377), left again afterwards (`docker swarm leave
     --force`), with the docker_gwbridge network the engine made for it. One there: used
-    as it is, and nothing of it is changed but the stack itself (and a docker_gwbridge the
-    engine made for the run's tasks, when no one else uses it by the end).
+    as it is, and nothing of it is changed but the stack itself. (The engine makes its
+    docker_gwbridge network when a node first runs a task; on a swarm that was there, that
+    network is the swarm's own plumbing, its ingress sandbox attached to it, and stays.)
     """
     state, manager = swarm_state()
     if state == "active" and not manager:
         raise DeployError("this node is a swarm worker: deploy from a manager (docker node ls there)")
     if state not in ("active", "inactive"):
         raise DeployError(f"the swarm of this node is {state!r}: fix it first (docker info; docker swarm leave --force)")
-    had_gwbridge = bool(_networks_named("docker_gwbridge"))
     if state == "active":
-        try:
-            yield False
-        finally:
-            # the engine makes docker_gwbridge when a node first runs a task: one the run made,
-            # that nothing else uses by now, goes with it (the engine refuses one in use)
-            if not had_gwbridge:
-                for net in _networks_named("docker_gwbridge"):
-                    _docker("network", "rm", net)
+        yield False
         return
+    had_gwbridge = bool(_networks_named("docker_gwbridge"))
     addr = f"127.0.0.1:{_free_port()}"
     _run(["docker", "swarm", "init", "--advertise-addr", addr, "--listen-addr", addr],
          what="docker swarm init", fix="docker info must answer; `docker swarm leave --force` undoes a half-made one")

@@ -65,6 +65,10 @@ def swarm_run(tmp_path, stack_image):
     if after["state"] == "active" and before["state"] != "active":  # a failed run left its swarm: cleaned up here
         subprocess.run(["docker", "swarm", "leave", "--force"], capture_output=True)
     assert all(not v for v in left.values()), left
+    if before["state"] == "active":
+        # the engine makes docker_gwbridge when the node first runs a task, and attaches the
+        # swarm's ingress sandbox to it: the swarm's, not the run's, it stays with the swarm
+        before, after = dict(before, gwbridge=None), dict(after, gwbridge=None)
     assert after == before, (before, after)
 
 
@@ -241,7 +245,9 @@ def test_two_zone_hall_on_an_existing_swarm_refills_a_killed_beacon(existing_swa
     zone1 = deploy.zones_of(sc.robot_ids, 2)[1]
     assert all(log.telemetry[k].tick.size > 0 for k in zone1)  # zone 1's robots reached the recorder across the mesh
     assert not rd.meta["swarm_made"]
-    assert stack.leftovers(rd.run) == {} and _engine() == before  # the stack gone, the swarm as it was
+    after = _engine()
+    assert stack.leftovers(rd.run) == {}  # the stack gone, the swarm as it was
+    assert (after["state"], after["node"], after["ingress"]) == (before["state"], before["node"], before["ingress"])
 
 
 @pytest.mark.slow
