@@ -59,6 +59,7 @@ from typing import TYPE_CHECKING
 from . import deploy
 from .deploy import ROUTER_PORT, DeployError, _run, _say
 from .scenario import Scenario, load
+from .schema import ConfigError
 
 if TYPE_CHECKING:
     from .rundir import RunDir
@@ -89,14 +90,20 @@ def this_host() -> str:
 # -- the stack file ----------------------------------------------------------------------
 
 
+def _nodes(nodes: list[str] | None, zones: int) -> list[str]:
+    """The host of each zone: the ones given, or this machine for every zone."""
+    nodes = list(nodes or [this_host()] * zones)
+    if len(nodes) != zones or not all(nodes):
+        raise ConfigError(f"--nodes {','.join(nodes)}: expected one host name per zone ({zones} zones)")
+    return nodes
+
+
 def stack_spec(scenario: Scenario, rd: RunDir, *, image: str | None = None, zones: int = 1,
                nodes: list[str] | None = None, user: str | None = None) -> dict:
     """The stack file of one run, as a dict (what `write_stack` writes as YAML)."""
     image = image or deploy.image_tag()
     uid, gid = (user or f"{os.getuid()}:{os.getgid()}").split(":")
-    nodes = list(nodes or [this_host()] * zones)
-    if len(nodes) != zones:
-        raise DeployError(f"--nodes {','.join(nodes)}: expected one host per zone ({zones})")
+    nodes = _nodes(nodes, zones)
     run, run_dir = rd.run, str(rd.path.resolve())
     scn = f"{CONF}/scenario.toml"
     labels = {"swarmbed.run": run}
@@ -194,6 +201,8 @@ def write_stack(scenario: Scenario, out_dir: str | Path, *, run_name: str | None
     """Prepare the run folder OUT and write OUT/stack.yaml."""
     from . import rundir
 
+    nodes = _nodes(nodes, zones)  # before the run folder is written
+    deploy.zones_of(scenario.robot_ids, zones)
     rd = rundir.prepare(scenario, out_dir, run_name)
     spec = stack_spec(scenario, rd, image=image, zones=zones, nodes=nodes)
     path = rd.path / "stack.yaml"
@@ -750,7 +759,9 @@ def finish(scenario: Scenario, rd: RunDir, stack_file: Path, t0: float, timeout_
 
 
 def add_arguments(sub, scenario_args) -> None:
-    st = sub.add_parser("stack", help="write a stack file for Docker Swarm mode (--up: run it to its end)")
+    st = sub.add_parser("stack", help="write a stack file for Docker Swarm mode (--up: run it to its end)",
+                        description="SCENARIO → OUT/stack.yaml (and the run folder OUT); with --up, also deploy "
+                                    "it and carry the run to its end. `--up OUT/stack.yaml` runs a file written before.")
     scenario_args(st)  # SCENARIO: with --up, a stack file written before (DIR/stack.yaml) too
     st.add_argument("-o", "--output", default=None, help="the run folder, which gets stack.yaml (default runs/<scenario>-swarm)")
     st.add_argument("--nodes", default=None, metavar="HOST,...",
