@@ -9,12 +9,17 @@ saying what was wrong, so argparse prints the usual `swarmbed VERB: error: argum
     numbers     --launch-interval 5,10  numbers (> 0), at least one
     area        --area 0,0,4,4          x_min,y_min,x_max,y_max in metres, min <= max
     groups      --groups 0,1,2/3,4      robot ids per group, a robot in one group only
+    seed        --seed 3                an integer 0 .. 2**63 - 1
+    duration    --duration 20           seconds, finite and > 0
+    endpoint    --listen tcp/127.0.0.1:7447   a Zenoh endpoint PROTO/HOST:PORT (IP protocols)
 """
 
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import math
+import re
 from collections.abc import Callable
 
 
@@ -88,3 +93,51 @@ def groups(text: str) -> list[list[int]]:
         raise argparse.ArgumentTypeError(f"{text!r}: robot {twice[0]} is in more than one group (a robot may be "
                                          "in one group only)")
     return out
+
+
+SEED_MAX = 2**63 - 1  # numpy's Generator and the robots' derived seeds take 0 .. 2**63 - 1
+
+
+def seed(text: str) -> int:
+    try:
+        v = int(text.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer (expected a seed 0 .. 2**63 - 1, e.g. 3)") from None
+    if not 0 <= v <= SEED_MAX:
+        raise argparse.ArgumentTypeError(f"{v}: expected a seed 0 .. 2**63 - 1 (e.g. 3)")
+    return v
+
+
+def duration(text: str) -> float:
+    try:
+        v = float(text.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number (expected seconds > 0, e.g. 20)") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number of seconds > 0 (e.g. 20)")
+    return v
+
+
+# The protocols a router of a run can listen on (all over IP: the launcher's clients connect
+# to the same endpoint); a typo like `foo/bar` otherwise fails only once the run folder is written.
+ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic")
+ENDPOINT_FORM = "PROTO/HOST:PORT, e.g. tcp/127.0.0.1:7447 (PROTO one of tcp, udp, tls, quic)"
+_HOSTNAME = re.compile(r"^(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$")
+
+
+def endpoint(text: str) -> str:
+    proto, sep, address = text.strip().partition("/")
+    if not sep or proto not in ENDPOINT_PROTOCOLS:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected {ENDPOINT_FORM}")
+    address = address.split("#", 1)[0]  # Zenoh's endpoint config (#iface=...) is the user's business
+    host, colon, port = address.rpartition(":")
+    if not colon or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r}: the port must be 1..65535 (expected {ENDPOINT_FORM})")
+    bare = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    try:
+        ipaddress.ip_address(bare)
+    except ValueError:
+        if not _HOSTNAME.match(bare):
+            raise argparse.ArgumentTypeError(f"{text!r}: {host!r} is not an IP address or host name "
+                                             f"(expected {ENDPOINT_FORM})") from None
+    return text.strip()

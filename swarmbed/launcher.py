@@ -26,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import logging
+import math
 import os
 import signal
 import socket
@@ -61,16 +62,20 @@ def add_arguments(p):
                    help="robots in all (explorers fill up), or a list to sweep: 10,20,40")
     p.add_argument("--launch-interval", type=cli_types.numbers, default=None,
                    help="explorer launch interval in s, or a list to sweep: 5,10")
-    p.add_argument("--seed", type=int, default=None, help="the scenario's seed (trials use seed, seed+1, ...)")
+    p.add_argument("--seed", type=cli_types.seed, default=None, help="the scenario's seed (trials use seed, seed+1, ...)")
     p.add_argument("--trials", type=int, default=1, help="independent trials with consecutive seeds")
     p.add_argument("--clock", choices=("lockstep", "realtime"), default=None)
-    p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="simulated seconds")
+    p.add_argument("--duration", type=cli_types.duration, default=None, metavar="SECONDS", help="simulated seconds")
     p.add_argument("--out", default=None,
                    help="the run folder (default runs/<scenario>-<time>); an earlier run there is replaced: "
                         "the files swarmbed wrote for it are removed first, others are kept")
     p.add_argument("--backend", choices=("local", "docker"), default="local")
     p.add_argument("--view", action="store_true", help="stream the live run to a Rerun viewer, if one is reachable")
-    p.add_argument("--listen", default=None, help="router endpoint (default: a free loopback port)")
+    p.add_argument("--listen", type=cli_types.endpoint, default=None,
+                   help="router endpoint (default: a free loopback port)")
+    p.add_argument("--max-robots", type=int, default=None, metavar="N",
+                   help="allow swarms of up to N robots, above what this machine is judged to hold "
+                        "(see `swarm_size_limit`): at your own risk")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -88,12 +93,14 @@ def resolve(
         sc = sc.with_robot_count(robots)
     changes = {}
     if seed is not None:
+        if not 0 <= seed <= cli_types.SEED_MAX:
+            raise ConfigError(f"--seed {seed}: expected 0 .. 2**63 - 1")
         changes["seed"] = seed
     if clock is not None:
         changes["clock"] = clock
     if duration_s is not None:
-        if duration_s <= 0:
-            raise ConfigError(f"--duration {duration_s}: expected > 0")
+        if not math.isfinite(duration_s) or duration_s <= 0:
+            raise ConfigError(f"--duration {duration_s}: expected a finite number of seconds > 0")
         changes["duration_s"] = duration_s
     if launch_interval_s is not None:
         swarm = replace(sc.agent.swarm, launch_interval_s=launch_interval_s)
@@ -509,9 +516,93 @@ def _default_out(sc: Scenario) -> Path:
     return Path("runs") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
+# What one local robot costs the machine (README, Benchmark: an agent's PSS is 24-27 MB and its
+# RSS 64 MB, of which most is shared; the world, radio, router and recorder grow with N too),
+# and how many robots a core can carry at all (200 ran on 2 cores, at 0.1x real time).
+AGENT_MEMORY_BYTES = 40 << 20
+ROBOTS_PER_CORE = 150
+MEMORY_SHARE = 0.8  # of the memory available now: the rest is the machine's own
+
+
+def swarm_size_limit(available_bytes: int | None = None, cores: int | None = None) -> tuple[int, str]:
+    """(robots this machine can hold as local processes, why): the smaller of what the memory
+    available now holds at AGENT_MEMORY_BYTES per agent process and ROBOTS_PER_CORE per core."""
+    import psutil
+
+    if available_bytes is None:
+        available_bytes = psutil.virtual_memory().available
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    by_memory = int(available_bytes * MEMORY_SHARE // AGENT_MEMORY_BYTES)
+    by_cores = cores * ROBOTS_PER_CORE
+    why = (f"{available_bytes / 2**30:.1f} GiB available x {MEMORY_SHARE:g} / {AGENT_MEMORY_BYTES >> 20} MiB "
+           f"per agent process = {by_memory}; {cores} core(s) x {ROBOTS_PER_CORE} = {by_cores}")
+    return max(1, min(by_memory, by_cores)), why
+
+
+def check_swarm_size(n: int, max_robots: int | None) -> None:
+    """Refuse a swarm the machine cannot hold (a robot is an OS process), unless --max-robots allows it."""
+    if max_robots is not None:
+        if n > max_robots:
+            raise ConfigError(f"{n} robots: above --max-robots {max_robots}")
+        return
+    limit, why = swarm_size_limit()
+    if n > limit:
+        raise ConfigError(f"{n} robots: this machine holds about {limit} as local processes ({why}); "
+                          f"run fewer (--robots {limit}), or pass --max-robots {n} to run them anyway")
+
+
+def check_generated_placement(sc: Scenario) -> None:
+    """The explorers generated to fill the swarm ([swarm] explorers, --robots) must start in the
+    room too (the listed robots are checked when the scenario loads)."""
+    from .scenario import placement_problems
+
+    generated = sc.all_robots[len(sc.robots):]
+    problems = placement_problems(generated, sc.room, sc.world.airframe.radius_m)
+    if problems:
+        raise ConfigError(f"{sc.name}, {len(sc.robot_ids)} robots: {len(problems)} generated explorer(s) do not fit "
+                          f"in the room, e.g. robot {problems[0]}; run fewer robots, or set [swarm] "
+                          "cluster_columns, cluster_spacing_m or cluster_offset_m so that the cluster fits")
+
+
+def check_out(out: Path, what: str = "--out") -> None:
+    """The run folder must be a folder, or creatable: not a file, nor under one."""
+    try:
+        for p in (out, *out.parents):
+            if p.exists():
+                if not p.is_dir():
+                    where = "is a file" if p == out else f"is under {p}, which is a file"
+                    raise ConfigError(f"{what} {out}: {where}, not a folder (choose another {what})")
+                if not os.access(p, os.W_OK | os.X_OK):
+                    raise ConfigError(f"{what} {out}: {p} is not writable (choose another {what})")
+                return
+    except OSError as exc:  # a name too long for the file system, ...
+        raise ConfigError(f"{what} {out}: {exc.strerror or exc} (choose another {what})") from None
+
+
+def check_listen(endpoint: str) -> None:
+    """A local router's --listen must be free here: else it fails only after the run folder is written."""
+    proto, _, address = endpoint.partition("/")
+    host, _, port = address.split("#", 1)[0].rpartition(":")
+    host = host.strip("[]")
+    kind = socket.SOCK_DGRAM if proto in ("udp", "quic") else socket.SOCK_STREAM
+    try:
+        infos = socket.getaddrinfo(host, int(port), type=kind)
+    except OSError as exc:
+        raise ConfigError(f"--listen {endpoint}: cannot resolve {host!r} ({exc.strerror or exc})") from None
+    family, _, _, _, sockaddr = infos[0]
+    with socket.socket(family, kind) as s:
+        try:
+            s.bind(sockaddr)
+        except OSError as exc:
+            raise ConfigError(f"--listen {endpoint}: cannot listen there ({exc.strerror or exc}): "
+                              "is the port in use, or the address not this machine's?") from None
+
+
 def plan_runs(args) -> tuple[Path, list[tuple[Path, Scenario]]]:
     base = load(args.scenario)
     out = Path(args.out) if args.out else _default_out(base)
+    check_out(out)
     robots = args.robots or [None]
     intervals = args.launch_interval or [None]
     if args.trials < 1:
@@ -527,7 +618,14 @@ def plan_runs(args) -> tuple[Path, list[tuple[Path, Scenario]]]:
                 point = out / "_".join(parts)
             for t in range(args.trials):
                 sc = resolve(base, n, seed0 + t, args.clock, args.duration, li)
-                runs.append((point / f"trial-{t + 1:02d}" if args.trials > 1 else point, sc))
+                path = point / f"trial-{t + 1:02d}" if args.trials > 1 else point
+                check_out(path)
+                if getattr(args, "backend", "local") == "local":
+                    check_swarm_size(len(sc.robot_ids), getattr(args, "max_robots", None))
+                check_generated_placement(sc)
+                runs.append((path, sc))
+    if getattr(args, "backend", "local") == "local" and getattr(args, "listen", None):
+        check_listen(args.listen)
     return out, runs
 
 

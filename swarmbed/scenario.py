@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +38,8 @@ SCENARIO_DIRS = (
 SCENARIO_DIR = next((d for d in SCENARIO_DIRS if d.is_dir()), SCENARIO_DIRS[-1])
 TICK_HZ = 50  # the paper's 50 Hz control cycle, T_s = 20 ms
 TICK_S = 1.0 / TICK_HZ
+NAME_MAX = 100  # a scenario's name is the run folder's (runs/<name>-<time>): one path component
+NAME_RE = re.compile(rf"^[A-Za-z0-9][A-Za-z0-9_.-]{{0,{NAME_MAX - 1}}}$")
 
 Segment = tuple[float, float, float, float]  # x1, y1, x2, y2 in metres
 Rect = tuple[float, float, float, float]  # x_min, y_min, x_max, y_max in metres
@@ -175,8 +178,17 @@ class Scenario:
     success: Success = field(default_factory=Success)
 
     def __post_init__(self):
-        if self.duration_s <= 0:
-            raise ValueError(f"duration_s = {self.duration_s}: expected > 0")
+        if not NAME_RE.match(self.name) or ".." in self.name:
+            raise ValueError(f"name = {self.name[:80]!r}{'...' if len(self.name) > 80 else ''}: expected 1 to "
+                             f"{NAME_MAX} letters, digits, '_', '-' or '.' (not '..'), starting with a letter or "
+                             "digit: it names the run folder")
+        if not math.isfinite(self.duration_s) or self.duration_s <= 0:
+            raise ValueError(f"duration_s = {self.duration_s}: expected a finite number > 0")
+        if not 0 <= self.seed < 2**63:
+            raise ValueError(f"seed = {self.seed}: expected 0 .. 2**63 - 1")
+        problems = placement_problems(self.robots, self.room, self.world.airframe.radius_m)
+        if problems:
+            raise ValueError(f"robot {problems[0]}" + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""))
         ids = [r.id for r in self.robots]
         if len(set(ids)) != len(ids):
             raise ValueError(f"robot ids must be unique, got {ids}")
@@ -294,6 +306,37 @@ def agent_view(scenario: Scenario, k: int) -> AgentView:
 def robot_seed(seed: int, k: int) -> int:
     """A robot's own seed, derived from the scenario seed (robots never share a random stream)."""
     return (seed * 1_000_003 + k * 7_919 + 12_345) % (2**63)
+
+
+def _distance_to_segment_m(x: float, y: float, seg: Segment) -> float:
+    x1, y1, x2, y2 = seg
+    dx, dy = x2 - x1, y2 - y1
+    length2 = dx * dx + dy * dy
+    t = 0.0 if length2 == 0 else max(0.0, min(1.0, ((x - x1) * dx + (y - y1) * dy) / length2))
+    return math.hypot(x - (x1 + t * dx), y - (y1 + t * dy))
+
+
+def placement_problems(robots, room: Room, radius_m: float) -> list[str]:
+    """What is wrong with where `robots` start, one line each: outside the room's walls (their
+    bounding box), or closer than a body's radius to a wall (in it). A room without walls is
+    open everywhere."""
+    segs = room.segments
+    if not segs:
+        return []
+    x0, y0, x1, y1 = room.bounds
+    out = []
+    for r in robots:
+        if not (math.isfinite(r.x_m) and math.isfinite(r.y_m)):
+            out.append(f"{r.id} at ({r.x_m}, {r.y_m}): not a position")
+        elif not (x0 <= r.x_m <= x1 and y0 <= r.y_m <= y1):
+            out.append(f"{r.id} at ({r.x_m:g}, {r.y_m:g}) m is outside the room "
+                       f"(x {x0:g}..{x1:g}, y {y0:g}..{y1:g} m)")
+        else:
+            d, seg = min((_distance_to_segment_m(r.x_m, r.y_m, s), s) for s in segs)
+            if d < radius_m:
+                out.append(f"{r.id} at ({r.x_m:g}, {r.y_m:g}) m is inside a wall: {d:.2f} m from the wall "
+                           f"{tuple(round(c, 3) for c in seg)}, closer than its body's radius {radius_m:g} m")
+    return out
 
 
 def resolve_path(name: str | Path) -> Path:

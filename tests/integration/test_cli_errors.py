@@ -128,3 +128,45 @@ def test_bench_with_malformed_sizes_is_an_argparse_error():
     res = swarmbed("bench", "--robots", "abc")
     assert "usage: swarmbed bench" in res.stderr
     assert_usage_error(res, "bench", "argument --robots", "'abc' is not an integer", "10,50,100")
+
+
+# -- swarmbed run: bad input refused before anything starts (issue 17) ---------------------
+
+
+@pytest.mark.parametrize(("args", "words"), [
+    (["--seed", "-5"], ["--seed", "-5"]),
+    (["--duration", "nan"], ["--duration", "finite"]),
+    (["--duration", "inf"], ["--duration", "finite"]),
+    (["--listen", "foo/bar"], ["--listen", "PROTO/HOST:PORT"]),
+    (["--robots", "10000"], ["10000 robots", "--max-robots"]),
+    (["--robots", "100"], ["do not fit in the room"]),
+])
+def test_run_with_bad_input_exits_2_and_writes_no_run_folder(tmp_path, args, words):
+    out = tmp_path / "run"
+    res = swarmbed("run", "minimal", "--out", out, "--quiet", *args)
+    assert_usage_error(res, "run", *words)
+    assert not out.exists()
+
+
+def test_run_into_a_file_or_under_one_exits_2(tmp_path):
+    f = tmp_path / "notes.txt"
+    f.write_text("mine\n")
+    assert_usage_error(swarmbed("run", "minimal", "--out", f, "--quiet"), "run", "is a file")
+    assert_usage_error(swarmbed("run", "minimal", "--out", f / "run", "--quiet"), "run", "which is a file")
+    assert f.read_text() == "mine\n"
+
+
+@pytest.mark.parametrize(("old", "new", "words"), [
+    ('name = "minimal"', 'name = "../escape"', ["name"]),
+    ('name = "minimal"', f'name = "{"x" * 300}"', ["name"]),
+    ("x_m = 1.2", "x_m = 9.0", ["outside the room"]),
+    ("x_m = 1.2", "x_m = 5.9", ["inside a wall"]),
+])
+def test_run_of_a_scenario_with_a_bad_name_or_placement_exits_2(tmp_path, old, new, words):
+    text = (ROOT / "scenarios" / "minimal.toml").read_text()
+    assert old in text
+    scn = tmp_path / "bad.toml"
+    scn.write_text(text.replace(old, new))
+    res = swarmbed("run", scn, "--quiet", cwd=tmp_path)
+    assert_usage_error(res, "run", *words)
+    assert not (tmp_path / "runs").exists()
