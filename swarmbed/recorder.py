@@ -44,7 +44,7 @@ from mcap.data_stream import RecordBuilder
 
 from . import mcap_schemas as ms
 from . import wire
-from .scenario import TICK_S, Scenario
+from .scenario import TICK_HZ, TICK_S, Scenario
 
 log = logging.getLogger("swarmbed.recorder")
 
@@ -60,6 +60,40 @@ CHUNK_S = 1.0  # a chunk per second of run: what a SIGKILL may lose
 CHUNK_BYTES_MAX = 64 << 20  # backstop for a huge swarm; 200 robots write ~40 MB of JSON a second
 TICK_NS = round(TICK_S * 1e9)
 _SEQ_MOD = 1 << 32
+# A step in a key's sequence numbers larger than this is not a run of lost messages but a
+# publisher that started over or lies (a forged seq = 0xC0FFEE once made 12.6 M "gaps"):
+# counted as a jump, not as gaps. 4096 is 80 s of a 50 Hz key lost at once.
+SEQ_JUMP_MAX = 4096
+# Nor can more be missing between two messages than a publisher sends in the ticks between
+# them: this many per key per tick (a robot's tx at most its radio budget and queue, the
+# servers' events a few dozen).
+SEQ_GAPS_PER_TICK = 64
+# The most messages a robot's key may bring per clock tick before the recorder drops the rest
+# unwritten (counted per robot, reason "rate_limited"): a robot sends one cmd and one telemetry
+# per tick, and at most its budget plus queue of packets (radio_emulator.params).
+ROBOT_MESSAGES_PER_TICK = {"cmd": 4, "telemetry": 4, "tx": 32}
+ROBOT_KINDS = {"cmd": wire.Kind.CMD, "telemetry": wire.Kind.TELEMETRY, "tx": wire.Kind.TX}
+SERVER_KINDS = {"clock": wire.Kind.CLOCK, "truth": wire.Kind.TRUTH, "events": wire.Kind.EVENT,
+                "control": wire.Kind.CONTROL, "barrier": wire.Kind.BARRIER, "radio/tick": wire.Kind.RADIO_TICK,
+                "sense": wire.Kind.SENSE, "rx": wire.Kind.RX}
+_PUBLISH_NS_MAX = (1 << 64) - 1
+
+
+def expected_kind(topic: str) -> tuple[wire.Kind | None, int | None, str]:
+    """(the schema a topic carries, the robot that writes it or None, its short name): a
+    message of another schema on a key is garbage, whoever sent it."""
+    parts = topic.split("/")
+    if len(parts) == 3 and parts[0] == "robot" and parts[1].isdigit():
+        name = parts[2]
+        if name in ROBOT_KINDS:
+            return ROBOT_KINDS[name], int(parts[1]), name
+        return SERVER_KINDS.get(name), None, name
+    if len(parts) == 3 and parts[0] == "radio" and parts[2].isdigit():
+        if parts[1] == "tx":
+            return wire.Kind.TX, int(parts[2]), "tx"
+        if parts[1] == "rx":
+            return wire.Kind.RX, None, "rx"
+    return SERVER_KINDS.get(topic), None, topic
 
 
 @dataclass
@@ -71,11 +105,17 @@ class KeyStats:
     gaps: int = 0  # messages missing between two received ones, or before the first
     restarts: int = 0  # the publisher started over at 0 (a restarted process)
     reordered: int = 0  # a seq at or before the last one (duplicate or out of order)
+    jumps: int = 0  # a step too large to be lost messages (SEQ_JUMP_MAX): a publisher that lies
+    last_tick: int = 0  # the run's tick when this key was last seen
 
-    def see(self, seq: int) -> None:
+    def see(self, seq: int, tick: int = 0) -> None:
         self.received += 1
+        # at most SEQ_GAPS_PER_TICK lost per tick since this key was last seen: the bound on
+        # what a publisher can have sent, whatever number it writes
+        most = SEQ_GAPS_PER_TICK * (max(0, tick - self.last_tick) + 1)
+        self.last_tick = max(self.last_tick, tick)
         if self.last_seq < 0:
-            self.gaps += seq  # a publisher's first message is seq 0
+            missing = seq  # a publisher's first message is seq 0
         else:
             step = (seq - self.last_seq) % _SEQ_MOD
             if step == 0 or step >= _SEQ_MOD // 2:
@@ -84,8 +124,13 @@ class KeyStats:
                 else:
                     self.reordered += 1
                     return  # keep the high-water mark
+                missing = 0
             else:
-                self.gaps += step - 1
+                missing = step - 1
+        if missing > min(SEQ_JUMP_MAX, most):
+            self.jumps += 1
+        else:
+            self.gaps += missing
         self.last_seq = seq
 
 
@@ -96,6 +141,13 @@ class RecorderStats:
     keys: dict[str, KeyStats] = field(default_factory=dict)  # by key ('key#source' for events)
     malformed: int = 0
     malformed_by_key: Counter = field(default_factory=Counter)
+    # messages received and not written, by reason ("rate_limited", "wrong_kind", "error"), and
+    # of those the robots' by robot and reason; messages written with a tick that cannot be
+    # (beyond the run), at the run's time instead, by key
+    dropped: Counter = field(default_factory=Counter)
+    dropped_by_robot: dict[int, Counter] = field(default_factory=dict)
+    bad_tick_by_key: Counter = field(default_factory=Counter)
+    robot_keys: dict[str, int] = field(default_factory=dict)  # the robot-written keys seen -> robot
     chunks: int = 0
     bytes_written: int = 0
     last_tick: int = -1
@@ -104,6 +156,39 @@ class RecorderStats:
     def gaps_total(self) -> int:
         return sum(k.gaps for k in self.keys.values())
 
+    def _robot_gaps(self) -> dict[str, dict[str, int]]:
+        """Per robot: messages missing on its own keys (never reached the recorder: the router's
+        rate limit, or lost) and sequence jumps (a robot that numbers its messages wrongly)."""
+        out: dict[str, dict[str, int]] = {}
+        for key, k in sorted(self.robot_keys.items(), key=lambda kv: (kv[1], kv[0])):
+            s = self.keys.get(key)
+            if s is None:
+                continue
+            if s.gaps or s.jumps:
+                d = out.setdefault(str(k), {"gaps": 0, "seq_jumps": 0})
+                d["gaps"] += s.gaps
+                d["seq_jumps"] += s.jumps
+        return out
+
+    def drop(self, reason: str, robot: int | None) -> None:
+        self.dropped[reason] += 1
+        if robot is not None:
+            self.dropped_by_robot.setdefault(robot, Counter())[reason] += 1
+
+    def server_losses(self) -> dict[str, int]:
+        """What the log lost of the servers' messages (the run's record), by kind of loss; the
+        robots' own keys are the robots' business (their gaps and drops are counted per robot)."""
+        robot_keys = self.robot_keys
+        keys = {k: s for k, s in self.keys.items() if k not in robot_keys}
+        robot_drops = sum(sum(c.values()) for c in self.dropped_by_robot.values())
+        out = {
+            "gaps": sum(s.gaps for s in keys.values()),
+            "seq_jumps": sum(s.jumps for s in keys.values()),
+            "dropped": sum(self.dropped.values()) - robot_drops,
+            "malformed": sum(n for k, n in self.malformed_by_key.items() if k not in robot_keys),
+        }
+        return {k: v for k, v in out.items() if v}
+
     def to_json(self) -> dict:
         return {
             "messages": dict(sorted(self.messages.items())),
@@ -111,6 +196,13 @@ class RecorderStats:
             "views": dict(sorted(self.views.items())),
             "keys": len(self.keys),
             "gaps_total": self.gaps_total,
+            "seq_jumps_by_key": {k: s.jumps for k, s in sorted(self.keys.items()) if s.jumps},
+            "dropped": dict(sorted(self.dropped.items())),
+            "dropped_total": sum(self.dropped.values()),
+            "dropped_by_robot": {str(k): dict(sorted(c.items())) for k, c in sorted(self.dropped_by_robot.items())},
+            "bad_tick_by_key": dict(sorted(self.bad_tick_by_key.items())),
+            "robot_gaps": self._robot_gaps(),
+            "server_losses": self.server_losses(),
             "gaps_by_key": {k: s.gaps for k, s in sorted(self.keys.items()) if s.gaps},
             "restarts_by_key": {k: s.restarts for k, s in sorted(self.keys.items()) if s.restarts},
             "reordered_by_key": {k: s.reordered for k, s in sorted(self.keys.items()) if s.reordered},
@@ -157,6 +249,13 @@ class Recorder:
         self._chunk_open_ns: int | None = None  # wall time of the first message of the open chunk
         self._next_chunk_tick = self._chunk_ticks  # the clock tick that closes the open chunk
         self._finished = False
+        self._robot_ids = set(scenario.robot_ids)
+        # the FINISHED clock carries `ticks`; an hour's margin beyond that is still a time the
+        # publish field holds, 10**12 is not
+        self._tick_max = scenario.ticks + TICK_HZ * 3600
+        self._keys_max = 64 + 16 * len(self._robot_ids)  # publishers and topics a run can have
+        self._topics: dict[str, tuple[wire.Kind | None, int | None, str]] = {}
+        self._robot_rate: dict[str, tuple[int, int]] = {}  # robot key -> (tick, messages at that tick)
 
         self._writer.add_metadata(
             METADATA_NAME,
@@ -178,31 +277,78 @@ class Recorder:
     # -- the hot path ------------------------------------------------------------------
 
     def on_message(self, key: str, payload: bytes, recv_ns: int) -> None:
-        """Record one message received at `recv_ns` (wall clock, ns since the epoch)."""
+        """Record one message received at `recv_ns` (wall clock, ns since the epoch).
+
+        Never raises: whatever a publisher sends, the message is written, or counted as
+        dropped with its reason (and its robot, on a robot's key), and the next one is too."""
+        try:
+            self._on_message(key, payload, recv_ns)
+        except Exception as exc:  # a bug or a value nothing foresaw: one message lost, counted, not the log
+            robot = self.stats.robot_keys.get(key)
+            self.stats.drop("error", robot)
+            if self.stats.dropped["error"] <= 3:
+                log.warning("could not record a message on %s (%d bytes): %s: %s", key, len(payload),
+                            type(exc).__name__, exc)
+
+    def _on_message(self, key: str, payload: bytes, recv_ns: int) -> None:
+        stats = self.stats
         try:
             topic = ms.topic_of(key, self.keys)
+        except wire.WireError as exc:
+            stats.malformed += 1
+            stats.malformed_by_key[key] += 1
+            if stats.malformed_by_key[key] <= 3:
+                log.warning("malformed message on %s (%d bytes): %s", key, len(payload), exc)
+            return
+        want, robot, name = self._topic_info(key, topic)
+        if robot is not None:
+            # a robot's key: at most ROBOT_MESSAGES_PER_TICK a tick reach the log (before decoding:
+            # a flood must cost the recorder as little as possible)
+            tick_now = max(stats.last_tick, 0)
+            seen_tick, n = self._robot_rate.get(key, (tick_now, 0))
+            n = n + 1 if seen_tick == tick_now else 1
+            self._robot_rate[key] = (tick_now, n)
+            if n > ROBOT_MESSAGES_PER_TICK[name]:
+                stats.drop("rate_limited", robot)
+                return
+        try:
             msg, seq = wire.decode_any(payload)
         except wire.WireError as exc:
-            self.stats.malformed += 1
-            self.stats.malformed_by_key[key] += 1
-            if self.stats.malformed_by_key[key] <= 3:  # a broken publisher must not flood the log
+            stats.malformed += 1
+            stats.malformed_by_key[key] += 1
+            if robot is not None:
+                stats.drop("malformed", robot)
+            if stats.malformed_by_key[key] <= 3:  # a broken publisher must not flood the log
                 log.warning("malformed message on %s (%d bytes): %s", key, len(payload), exc)
             return
         kind = msg.KIND
-        # numbered per publisher per key; `events` has several publishers, told apart by source
-        publisher = f"{key}#{msg.source}" if kind == wire.Kind.EVENT else key
-        ks = self.stats.keys.get(publisher)
-        if ks is None:
-            ks = self.stats.keys[publisher] = KeyStats()
-        ks.see(seq)
-
+        if want is not None and kind != want:
+            # a Clock or a Truth on a robot's telemetry key would move the log's time or draw
+            # robots that are not there: the key says what may be on it
+            stats.drop("wrong_kind", robot)
+            return
         tick = getattr(msg, "tick", None)
+        if tick is not None and not -1 <= tick <= self._tick_max:
+            # a tick beyond the run (10**12 once overflowed the publish time and poisoned every
+            # later message): written at the run's time, counted
+            stats.bad_tick_by_key[key] += 1
+            tick = None
         if tick is None or tick < 0:
             # a control order, or a robot's fail-safe report (tick -1: it has no clock): the run's time now
-            tick = max(self.stats.last_tick, 0)
-        elif tick > self.stats.last_tick:
-            self.stats.last_tick = tick
-        publish_ns = tick * TICK_NS
+            tick = max(stats.last_tick, 0)
+        elif robot is None and tick > stats.last_tick:
+            stats.last_tick = tick  # the run's time is the servers' clock, never a robot's word
+        publish_ns = min(tick * TICK_NS, _PUBLISH_NS_MAX)
+
+        # numbered per publisher per key; `events` has several publishers, told apart by source
+        publisher = f"{key}#{str(msg.source)[:40]}" if kind == wire.Kind.EVENT else key
+        ks = stats.keys.get(publisher)
+        if ks is None:
+            if len(stats.keys) >= self._keys_max:
+                stats.drop("too_many_publishers", robot)
+                return
+            ks = stats.keys[publisher] = KeyStats(last_tick=max(stats.last_tick, 0))
+        ks.see(seq, max(stats.last_tick, 0))
 
         if kind == wire.Kind.CLOCK and tick >= self._next_chunk_tick:
             # a new simulated second starts: its messages open the next chunk
@@ -213,8 +359,9 @@ class Recorder:
         channel = self._channels.get(topic)
         if channel is None or channel[1] != kind:
             channel = self._channels[topic] = (self._register_json(topic, kind, key), kind)
-        self._writer.add_message(channel[0], recv_ns, publish_ns, seq, ms.to_json(msg))
-        self.stats.messages[ms.CHANNEL_KIND[kind]] += 1
+        data = ms.to_json(msg)  # before anything is written: a message that cannot be is dropped whole
+        self._writer.add_message(channel[0], recv_ns, publish_ns, seq, data)
+        stats.messages[ms.CHANNEL_KIND[kind]] += 1
 
         if kind == wire.Kind.TRUTH:
             self._write_view(ms.TOPIC_TF, ms.frame_transforms(msg, recv_ns), recv_ns, publish_ns)
@@ -223,14 +370,27 @@ class Recorder:
             self._write_view(ms.TOPIC_LOG, ms.event_log(msg, recv_ns), recv_ns, publish_ns)
         elif kind == wire.Kind.TELEMETRY:
             role = ms.ROLE_NAMES[msg.role] if 0 <= msg.role < len(ms.ROLE_NAMES) else "unknown"
-            if self._roles.get(msg.robot_id) != role:
-                self._roles[msg.robot_id] = role
-                self._write_view(ms.TOPIC_ROBOTS, self._robot_scene({msg.robot_id: role}, recv_ns), recv_ns, publish_ns)
+            k = robot if robot is not None else msg.robot_id  # the key is the identity, not the body's claim
+            if self._roles.get(k) != role:
+                self._roles[k] = role
+                self._write_view(ms.TOPIC_ROBOTS, self._robot_scene({k: role}, recv_ns), recv_ns, publish_ns)
 
         if self._chunk_open_ns is None:
             self._chunk_open_ns = recv_ns
         elif self._writer.open_bytes > CHUNK_BYTES_MAX:
             self.close_chunk()
+
+    def _topic_info(self, key: str, topic: str) -> tuple[wire.Kind | None, int | None, str]:
+        info = self._topics.get(topic)
+        if info is None:
+            info = expected_kind(topic)
+            if info[1] is not None and info[1] not in self._robot_ids:
+                info = (info[0], None, info[2])  # not a robot of the run: the ACL lets no one write there
+            if len(self._topics) < self._keys_max:
+                self._topics[topic] = info
+            if info[1] is not None:
+                self.stats.robot_keys[key] = info[1]
+        return info
 
     def on_wall_clock(self, now_ns: int) -> None:
         """Close the open chunk if it has been open a second of wall time (a slow run)."""

@@ -231,7 +231,8 @@ def test_key_stats_restart_and_reorder():
     wrap = KeyStats()
     for seq in (2**32 - 2, 2**32 - 1, 0, 1):
         wrap.see(seq)
-    assert wrap.gaps == 2**32 - 2 and wrap.restarts == 0  # the leading gap, no restart at the wrap
+    # a first seq of 2**32 - 2 is no run of lost messages but a jump; no restart at the wrap
+    assert (wrap.gaps, wrap.jumps, wrap.restarts) == (0, 1, 0)
 
 
 @pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
