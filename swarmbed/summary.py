@@ -163,6 +163,67 @@ def refilled(holes: list[dict], perches: list[tuple[float, int, float, float]], 
     return out
 
 
+def digest_from_log(path) -> tuple[str, int]:
+    """(the world's digest, frames) recomputed from the truth frames in the log: the world hashes
+    each tick's frame as msgpack (`World.digest`), and the log's JSON gives back the same
+    numbers bit for bit. "" when a tick is missing between 0 and the last (the digest would be
+    another run's)."""
+    import hashlib
+
+    import msgspec
+
+    from .mcap_read import iter_messages
+
+    frames = sorted((m for _t, _l, _p, m in iter_messages(path, lambda t: t == "truth")), key=lambda m: m.tick)
+    if not frames or [m.tick for m in frames] != list(range(len(frames))):
+        return "", len(frames)
+    h = hashlib.sha256()
+    enc = msgspec.msgpack.Encoder()
+    astuple = msgspec.structs.astuple
+    for m in frames:
+        h.update(enc.encode(wire.Truth(m.tick, m.sim_time_s, [wire.RobotTruth(*astuple(r)) for r in m.robots])))
+    return h.hexdigest(), len(frames)
+
+
+def log_check(run, world: dict, recorder: dict) -> dict:
+    """Whether the log holds the whole run, and what it lost, by reason: the servers' messages
+    only (what the robots send is theirs: counted per robot in `robots`)."""
+    lost: dict[str, int] = {}
+    if run is None:
+        lost["no_log"] = 1
+    else:
+        if run.truncated:
+            lost["truncated"] = 1
+        if world.get("ticks"):
+            # the world publishes one clock per tick and the FINISHED one: each missing one is a tick lost
+            missing = world["ticks"] + 1 - len(set(int(t) for t in run.clock_tick))
+            if missing > 0:
+                lost["clock_frames_missing"] = missing
+    if not recorder:
+        lost["recorder_counters_missing"] = 1  # it did not finalise: killed, or never started
+    for reason, n in (recorder.get("server_losses") or {}).items():
+        lost[reason] = lost.get(reason, 0) + n
+    robots: dict[str, dict[str, int]] = {}
+    for k, d in (recorder.get("dropped_by_robot") or {}).items():
+        robots.setdefault(k, {}).update({f"not_logged_{r}": n for r, n in d.items()})
+    for k, d in (recorder.get("robot_gaps") or {}).items():
+        robots.setdefault(k, {}).update({f"log_{r}": n for r, n in d.items() if n})
+    return {"complete": not lost, "lost": lost, "robots": robots}
+
+
+def robot_limits(world: dict, radio: dict, log: dict) -> dict[str, dict[str, int]]:
+    """Per robot, everything refused or limited of what it sent, by server and reason."""
+    out: dict[str, dict[str, int]] = {}
+    for part, src in ((world, "world"), (radio, "radio")):
+        for k, d in (part.get("refused_by_robot") or {}).items():
+            for reason, n in d.items():
+                out.setdefault(str(k), {})[f"{src}_{reason}"] = n
+    for k, d in log.get("robots", {}).items():
+        for reason, n in d.items():
+            out.setdefault(str(k), {})[f"recorder_{reason}"] = n
+    return {k: dict(sorted(v.items())) for k, v in sorted(out.items(), key=lambda kv: int(kv[0]))}
+
+
 def write_summary(
     rd: RunDir,
     scenario: Scenario,
@@ -206,13 +267,28 @@ def write_summary(
             report = fault_report(run, scenario)
             if run.truncated:
                 summary["log_warnings"] = run.warnings
+            if not world.get("ticks") and len(run.clock_tick):
+                # the world died before writing its counters (SIGKILL): what the log says it did
+                digest, frames = digest_from_log(rd.mcap)
+                summary["ticks"] = int(max(run.clock_tick))
+                summary["sim_time_s"] = round(summary["ticks"] / 50.0, 3)
+                summary["digest"] = digest
+                summary["from_log"] = {"why": "the world wrote no counters (it died)", "truth_frames": frames,
+                                       "digest": "from the log's truth frames" if digest else
+                                       "none: the log misses truth frames"}
         except Exception as exc:  # a broken log is reported, not hidden
             log.exception("could not read %s", rd.mcap)
             summary["log_error"] = f"{type(exc).__name__}: {exc}"
     # scheduled faults land at their exact tick (swarmbed.faults); a live one lands where it may
     live = [f for f in report.get("faults", []) + list(faults or []) if f.get("live")]
     summary["deterministic"] = bool(summary["deterministic"] and not live)
-    summary["success"] = bool(success and not failure and not interrupted and world.get("ticks", 0) > 0)
+    summary["log"] = log_check(run, world, recorder)
+    summary["robots_limited"] = robot_limits(world, radio, summary["log"])
+    if radio.get("robots_untrusted"):
+        summary["deterministic"] = False  # the radio stopped waiting for a robot's claimed packets
+    # a run whose log lost the servers' record is not a success: what happened is not all known
+    summary["success"] = bool(success and not failure and not interrupted and world.get("ticks", 0) > 0
+                              and summary["log"]["complete"])
     summary["criteria"] = checks
     summary["metrics"] = metrics
     summary["timing"] = {
@@ -226,7 +302,8 @@ def write_summary(
         "radio": radio.get("counters", {}),
         "recorder": {
             k: recorder.get(k)
-            for k in ("messages_total", "gaps_total", "malformed", "chunks", "bytes_written")
+            for k in ("messages_total", "gaps_total", "malformed", "dropped", "dropped_total", "chunks",
+                      "bytes_written")
             if k in recorder
         },
     }

@@ -142,3 +142,26 @@ def test_ctrl_c_mid_run_exits_130_and_stops_every_child(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True and summary["success"] is False
     assert all(code is not None for code in summary["exit_codes"].values()), summary["exit_codes"]
+
+
+@pytest.mark.timeout(300)
+def test_after_the_world_is_sigkilled_the_summary_is_built_from_the_log(tmp_path):
+    """Issue 17, item 7: the world writes its counters only when it ends; killed, the summary
+    says what the log holds (ticks, the digest of its truth frames) instead of 0 ticks."""
+    out = tmp_path / "run"
+    with long_run(out) as proc:
+        world = wait_until_ticking(proc, out)["world"]
+        mcap = out / "run.mcap"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and (not mcap.exists() or mcap.stat().st_size < 200_000):
+            time.sleep(0.1)  # polling the log's size: a chunk per simulated second is flushed
+        os.kill(world.pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 1, stdout + stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["ticks"] >= 50, summary["ticks"]
+    assert summary["from_log"]["truth_frames"] >= 50
+    assert summary["success"] is False
+    if summary["digest"]:  # frames 0..n all logged: the world's own digest of those ticks
+        assert len(summary["digest"]) == 64
+    assert no_leftovers(out) == []
