@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import threading
 import time
 from pathlib import Path
@@ -36,6 +37,16 @@ from .channel import Channel
 log = logging.getLogger("swarmbed.radio")
 
 PACKETS_TIMEOUT_S = 10.0  # a robot's packets named in a barrier must arrive within this
+# A robot whose packets once failed to come (it claimed more than it sent) is waited for this
+# long from then on: one lie costs the run PACKETS_TIMEOUT_S once, not every tick.
+UNTRUSTED_WAIT_S = 0.02
+FLOOD_FACTOR = 2  # packets a robot may hand in per tick before they are refused unseen: this x the most it can use
+
+
+def max_packets_per_tick(params) -> int:
+    """The most packets a robot can have on the air or queued for one tick: a tick of its
+    budget and a full queue (`Channel.submit`); the world clamps a Cmd's n_tx to it too."""
+    return math.ceil(params.budget_pps / TICK_HZ) + params.queue_packets
 
 
 def add_arguments(p):
@@ -58,6 +69,12 @@ class RadioServer:
         self.stop = shutdown.Stop()  # set by SIGTERM/SIGINT in run(): no lock in the handler
         self.finished = threading.Event()
         self.malformed = 0
+        self.max_tx = max_packets_per_tick(scenario.radio)
+        self.robot_set = frozenset(scenario.robot_ids)
+        self.last_gated = -1
+        self.tx_this_tick: dict[int, tuple[int, int]] = {}  # robot -> (tick, packets handed in at it)
+        self.refused: dict[int, dict[str, int]] = {}  # robot -> reason -> packets (or claims) refused
+        self.untrusted: set[int] = set()
         self.gated_ticks = 0
         self.gate_cpu_s = 0.0
         self.controls: list[wire.Control] = []
@@ -82,13 +99,31 @@ class RadioServer:
         with self.cond:
             self.malformed += 1
 
+    def _refuse(self, k: int, reason: str, n: int = 1) -> None:
+        """(lock held) count what robot k sent that the radio did not take."""
+        d = self.refused.setdefault(k, {})
+        d[reason] = d.get(reason, 0) + n
+
     def _on_tx(self, key: str, tx: wire.Tx) -> None:
         sender = self.keys.robot_of(key)  # a WireError here is a malformed packet too (bus.subscribe_msgs)
         with self.cond:
-            tick = tx.tick if self.lockstep else (self.truth.tick if self.truth else 0)
+            now = self.last_gated + 1 if self.lockstep else (self.truth.tick if self.truth else 0)
+            if self.lockstep and not self.last_gated - 50 < tx.tick <= self.last_gated + 2:
+                # no robot sends for a tick the world has not reached, nor for one long gated:
+                # kept, each would be a count never cleared (a flood of forged ticks, memory)
+                self._refuse(sender, "tx_bad_tick")
+                return
+            seen_tick, n = self.tx_this_tick.get(sender, (now, 0))
+            n = n + 1 if seen_tick == now else 1
+            self.tx_this_tick[sender] = (now, n)
+            if n > FLOOD_FACTOR * self.max_tx:
+                self._refuse(sender, "tx_flood")  # refused before the channel: no drop event per packet
+                return
+            tick = tx.tick if self.lockstep else now
             self.channel.submit(sender, tx, tick)
-            key = (sender, tx.tick)
-            self.tx_count[key] = self.tx_count.get(key, 0) + 1
+            if self.lockstep and tx.tick > self.last_gated:
+                key = (sender, tx.tick)
+                self.tx_count[key] = self.tx_count.get(key, 0) + 1
             self.cond.notify_all()
 
     def _on_truth(self, _key: str, truth: wire.Truth) -> None:
@@ -103,6 +138,8 @@ class RadioServer:
             self._gate(truth.tick)
 
     def _on_barrier(self, _key: str, b: wire.Barrier) -> None:
+        if not self.lockstep:
+            return  # realtime gates on truth frames: kept, the barriers would only pile up
         with self.cond:
             self.barriers.append(b)
             self.cond.notify_all()
@@ -195,25 +232,54 @@ class RadioServer:
                 if not self.barriers:
                     return
                 b = self.barriers.pop(0)
-                deadline = time.monotonic() + PACKETS_TIMEOUT_S
-                while not self._complete(b) or self.truth is None or self.truth.tick < b.tick:
-                    left = deadline - time.monotonic()
-                    if left <= 0 or self.stop.is_set():
-                        log.error("tick %d: packets named in the barrier never arrived; gating what is here", b.tick)
-                        break
-                    self.cond.wait(left)
+                self._await_packets(b)
                 for k in b.robots:
                     self.tx_count.pop((k, b.tick), None)
+                self.last_gated = max(self.last_gated, b.tick)
+                for key in [key for key in self.tx_count if key[1] <= self.last_gated]:
+                    del self.tx_count[key]  # packets of robots the barrier did not name
             receivers = self._gate(b.tick)
             self.outbox.send(self.keys.radio_tick, wire.RadioTick(b.tick, receivers))
 
-    def _complete(self, b: wire.Barrier) -> bool:
-        return all(self.tx_count.get((k, b.tick), 0) >= n for k, n in zip(b.robots, b.n_tx, strict=True))
+    def _await_packets(self, b: wire.Barrier) -> None:
+        """(lock held) Until every packet the barrier names is in and truth n is here; a robot
+        whose packets do not come within PACKETS_TIMEOUT_S is untrusted from then on: waited
+        for UNTRUSTED_WAIT_S, and what it claimed and did not send is counted (tx_missing)."""
+        t0 = time.monotonic()
+        while True:
+            missing = self._missing(b)
+            have_truth = self.truth is not None and self.truth.tick >= b.tick
+            if have_truth and not missing:
+                return
+            elapsed = time.monotonic() - t0
+            lied = missing and missing <= self.untrusted and elapsed >= UNTRUSTED_WAIT_S
+            if (have_truth and lied) or elapsed >= PACKETS_TIMEOUT_S or self.stop.is_set():
+                if elapsed >= PACKETS_TIMEOUT_S:
+                    log.error("tick %d: packets named in the barrier never arrived from robots %s; gating "
+                              "what is here, and waiting only %.0f ms for them from now on",
+                              b.tick, sorted(missing), UNTRUSTED_WAIT_S * 1e3)
+                    self.untrusted |= missing
+                for k in missing:
+                    self._refuse(k, "tx_missing", self._claimed(b, k) - self.tx_count.get((k, b.tick), 0))
+                return
+            short = missing and missing <= self.untrusted
+            self.cond.wait((UNTRUSTED_WAIT_S if short else PACKETS_TIMEOUT_S) - elapsed)
+
+    @staticmethod
+    def _claimed(b: wire.Barrier, k: int) -> int:
+        return next(n for r, n in zip(b.robots, b.n_tx, strict=True) if r == k)
+
+    def _missing(self, b: wire.Barrier) -> set[int]:
+        """The barrier's robots whose packets are not all in (a claim beyond what a robot can send is cut)."""
+        return {k for k, n in zip(b.robots, b.n_tx, strict=True)
+                if self.tx_count.get((k, b.tick), 0) < min(max(n, 0), self.max_tx)}
 
     def summary(self) -> dict:
         return {
             "counters": dict(sorted(self.channel.counters.items())),
             "malformed": self.malformed,
+            "refused_by_robot": {str(k): dict(sorted(d.items())) for k, d in sorted(self.refused.items())},
+            "robots_untrusted": sorted(self.untrusted),
             "gated_ticks": self.gated_ticks,
             "gate_cpu_s": self.gate_cpu_s,
             "cpu_s": time.process_time(),

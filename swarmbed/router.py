@@ -211,16 +211,67 @@ def tx_size_limit_bytes(max_payload_bytes: int) -> int:
     return len(wire.encode(widest, seq=2**32 - 1)) + LPF_SLACK_BYTES
 
 
+def cmd_size_limit_bytes() -> int:
+    """Largest encoded Cmd (widest ids, ticks, counts), plus slack."""
+    big = 2**64 - 1
+    widest = wire.Cmd(robot_id=big, tick=big, pitch_rad=1e300, roll_rad=1e300, yaw_rad=1e300, thrust_frac=1e300,
+                      flags=big, n_tx=big)
+    return len(wire.encode(widest, seq=2**32 - 1)) + LPF_SLACK_BYTES
+
+
+# Telemetry is for the log only (no robot reads it); the paper's controller's is under 1 kB of
+# JSON. 30 incompressible ~0.93 MB telemetry messages once cut the log: one robot's own key
+# must not carry more than a user's controller plausibly reports.
+TELEMETRY_LIMIT_BYTES = 16 << 10
+
+# The most messages per second one robot's cmd or telemetry key passes at the router (Zenoh's
+# downsampling interceptor: a put closer than 1/freq to the last one passed on that key, from
+# that session, is dropped). A robot sends one of each per tick. In lockstep cmd n + 1 leaves
+# only after the world has cmd n, so two never arrive closer than a tick's round trip (over a
+# millisecond). Zenoh batches a client's puts, and a put delayed by a loaded machine arrives
+# beside the next: measured here at load 10-27, a 2 kHz cap dropped 1-10 % of puts sent 10-20 ms
+# apart, a 10 kHz cap 0-0.7 %, and cut a 20,000-put flood to 256. Not on radio/tx/K: a robot
+# sends several packets a tick back to back, which a minimum interval would drop (the radio
+# and the recorder cap those per tick).
+ROBOT_KEY_MAX_HZ = 10_000.0
+
+
 def low_pass_filter(scenario: Scenario, run: str) -> list[dict[str, Any]]:
+    keys = Keys(run)
     return [
         {
             "id": "radio-tx-size",
             "flows": ["ingress"],
             "messages": ["put"],
-            "key_exprs": [Keys(run).tx("*")],
+            "key_exprs": [keys.tx("*")],
             "size_limit": tx_size_limit_bytes(scenario.radio.max_payload_bytes),
-        }
+        },
+        {
+            "id": "robot-cmd-size",
+            "flows": ["ingress"],
+            "messages": ["put"],
+            "key_exprs": [keys.cmd("*")],
+            "size_limit": cmd_size_limit_bytes(),
+        },
+        {
+            "id": "robot-telemetry-size",
+            "flows": ["ingress"],
+            "messages": ["put"],
+            "key_exprs": [keys.telemetry("*")],
+            "size_limit": TELEMETRY_LIMIT_BYTES,
+        },
     ]
+
+
+def downsampling(scenario: Scenario, run: str) -> list[dict[str, Any]]:
+    """One rate limit per robot key (each rule keeps its own last-passed time per session, so
+    one rule per key: a mesh link that carries every robot's commands must not share one)."""
+    keys = Keys(run)
+    rules = [{"key_expr": key, "freq": ROBOT_KEY_MAX_HZ}
+             for k in scenario.robot_ids for key in (keys.cmd(k), keys.telemetry(k))]
+    if not rules:
+        return []
+    return [{"id": "robot-keys-rate", "flows": ["ingress"], "messages": ["put"], "rules": rules}]
 
 
 def router_config(
@@ -254,6 +305,7 @@ def router_config(
         },
         "access_control": access_control(scenario, run, creds, index),
         "low_pass_filter": low_pass_filter(scenario, run),
+        "downsampling": downsampling(scenario, run),
     }
 
 

@@ -30,12 +30,14 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import logging
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from swarmbed import bus, credentials, faults, shutdown, wire
@@ -80,6 +82,12 @@ class _Inbox:
         self.late = 0
         self.sent_at: dict[int, float] = {}
         self.latency_s: list[float] = []
+        self.refused: dict[int, dict[str, int]] = {}  # robot -> reason -> cmds refused or corrected
+
+    def refuse(self, k: int, reason: str) -> None:
+        """(lock held) count what robot k sent that the world did not take as it came."""
+        d = self.refused.setdefault(k, {})
+        d[reason] = d.get(reason, 0) + 1
 
 
 class WorldServer:
@@ -90,9 +98,14 @@ class WorldServer:
         self.out = out
         self.world = World(scenario)
         self.lockstep = scenario.clock == "lockstep"
+        # the most packets a robot can have handed the radio for one tick: a tick of its send
+        # budget and a full queue (radio_emulator.channel); a Cmd claiming more (n_tx = 10**6)
+        # made the radio wait its timeout every tick
+        self.max_tx_per_tick = math.ceil(scenario.radio.budget_pps * TICK_S) + scenario.radio.queue_packets
         self.inbox = _Inbox()
         self.outbox = Outbox(session)
         self.robots = list(self.world.ids)
+        self.robot_set = frozenset(self.robots)
         self.in_barrier: set[int] = set(self.robots)
         self.hung: set[int] = set()
         self.hung_ever: set[int] = set()
@@ -140,6 +153,20 @@ class WorldServer:
         with ib.cond:
             if cmd.robot_id != k:
                 ib.forged += 1  # the key is the identity; the body's claim is not trusted
+            if k not in self.robot_set:
+                ib.refuse(k, "not_a_robot")  # a key of no robot of the run (the ACL lets no one write there)
+                return
+            if cmd.tick > ib.tick or cmd.tick < 0:
+                # a tick not yet sent out (or none): it would make the command look fresh to the
+                # fail-safe and let a hung robot rejoin without answering
+                ib.refuse(k, "cmd_bad_tick")
+                return
+            if cmd.tick == ib.tick and k in ib.cmds:
+                ib.refuse(k, "cmd_repeated")  # one answer per tick: the first counts
+                return
+            if not 0 <= cmd.n_tx <= self.max_tx_per_tick:
+                ib.refuse(k, "n_tx_clamped")
+                cmd = msgspec.structs.replace(cmd, n_tx=min(max(cmd.n_tx, 0), self.max_tx_per_tick))
             sent = ib.sent_at.get(cmd.tick)
             if sent is not None:
                 ib.latency_s.append(now - sent)
@@ -506,7 +533,9 @@ class WorldServer:
             "rejoined": {str(k): v for k, v in sorted(self.rejoined.items())},
             "ticks_on_time_frac": (self.ticks_on_time / self.world.tick) if not self.lockstep and self.world.tick else 1.0,
             "latency_ms": {"p50": float(np.percentile(lat, 50) * 1e3), "p99": float(np.percentile(lat, 99) * 1e3)},
+            "refused_by_robot": {str(k): dict(sorted(d.items())) for k, d in sorted(self.inbox.refused.items())},
             "counters": {
+                "cmds_refused": sum(sum(d.values()) for d in self.inbox.refused.values()),
                 "cmds_malformed": self.inbox.bad,
                 "cmds_forged_id": self.inbox.forged,
                 "cmds_late": self.inbox.late,
