@@ -73,8 +73,9 @@ def write_private(path: Path, text: str) -> None:
     os.chmod(path, 0o600)  # O_CREAT does not change the mode of a file that already existed
 
 
-def write(out_dir: str | Path, creds: dict[str, str]) -> Path:
-    """OUT/credentials.json and OUT/secrets/<user>.json; returns the credentials.json path."""
+def write(out_dir: str | Path, creds: dict[str, str], *, with_credentials_file: bool = True) -> Path:
+    """OUT/credentials.json (unless told not to) and OUT/secrets/<user>.json; returns the
+    credentials.json path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     secret_dir = out / SECRETS_DIR
@@ -83,8 +84,56 @@ def write(out_dir: str | Path, creds: dict[str, str]) -> Path:
     for user, password in creds.items():
         write_private(secret_dir / f"{user}.json", json.dumps({"user": user, "password": password}) + "\n")
     path = out / CREDENTIALS_FILE
-    write_private(path, json.dumps(creds, indent=2, sort_keys=True) + "\n")
+    if with_credentials_file:
+        write_private(path, json.dumps(creds, indent=2, sort_keys=True) + "\n")
     return path
+
+
+# -- secrets through an inherited pipe (local runs) -------------------------------------------
+#
+# Every process of a local run runs as the same user, so a file mode cannot keep one robot
+# from reading another's secret file. The launcher therefore writes no secret file for them:
+# it keeps the passwords in memory and hands each child its own through a pipe, which the
+# child reads as `--secret /dev/fd/N` (never on the command line, never in the environment).
+# Before reading it the child makes itself non-dumpable, which makes its /proc/<pid> root's:
+# another process of the same user can then no longer open /proc/<pid>/fd/N; the launcher
+# writes the secret only once it sees that (`wait_undumpable`).
+
+FD_PREFIX = "/dev/fd/"
+PR_SET_DUMPABLE = 4
+
+
+def is_pipe_path(path: str | Path) -> bool:
+    return str(path).startswith(FD_PREFIX)
+
+
+def make_undumpable() -> bool:
+    """This process's memory and /proc/<pid>/fd closed to other processes of its user (Linux)."""
+    try:
+        import ctypes
+
+        return ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_DUMPABLE, 0, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def wait_undumpable(pid: int, timeout_s: float) -> bool:
+    """Until process `pid` has made itself non-dumpable (its /proc/<pid> turns root's), or it
+    has gone, or `timeout_s`; True when it did. A root launcher cannot tell and need not:
+    as root nothing stops it, and no one else can read a root process's pipes."""
+    import time
+
+    if os.geteuid() == 0:
+        return True
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            if os.stat(f"/proc/{pid}").st_uid != os.geteuid():
+                return True
+        except FileNotFoundError:
+            return False
+        time.sleep(0.01)  # polling the kernel's view of the child: no event to wait on
+    return False
 
 
 def secret_path(out_dir: str | Path, user: str) -> Path:
@@ -92,6 +141,8 @@ def secret_path(out_dir: str | Path, user: str) -> Path:
 
 
 def _read_json(path: Path, what: str) -> object:
+    if is_pipe_path(path):
+        make_undumpable()  # before the secret is in this process: see above
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import json
 import logging
 import math
 import os
@@ -144,6 +145,31 @@ class RunFailed(RuntimeError):
     pass
 
 
+SECRET_FD = "{secret-fd}"  # in a child's argv: the pipe its secret comes through (/dev/fd/N)
+SECRET_HANDOVER_S = 60.0  # how long a child may take to start and close itself to others (credentials)
+
+
+def _hand_secret(pid: int, fd: int, data: bytes) -> None:
+    """Write a child's secret into its pipe once the child is closed to other processes of its
+    user (`credentials.wait_undumpable`); a child that died first gets nothing."""
+    try:
+        if credentials.wait_undumpable(pid, SECRET_HANDOVER_S):
+            os.write(fd, data) if len(data) < 65536 else _write_all(fd, data)
+        else:
+            log.warning("process %d did not make itself non-dumpable in %.0f s: its secret not sent",
+                        pid, SECRET_HANDOVER_S)
+    except OSError:
+        pass  # it died before reading: the launcher reports its death
+    finally:
+        os.close(fd)
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
+
+
 @dataclass
 class LocalRun:
     """One run of one scenario as local OS processes."""
@@ -158,7 +184,11 @@ class LocalRun:
     process_stats: dict[str, dict] = field(default_factory=dict)
 
     def __post_init__(self):
-        self.rd = rundir.prepare(self.scenario, self.out, self.run_name)
+        # the passwords stay here: each child gets its own through a pipe (`spawn`); on disk only
+        # control's, for `swarmbed fault` (and viewer's for --view, which replay reads)
+        self.creds = credentials.generate(self.scenario)
+        on_disk = ("control", "viewer") if self.view else ("control",)
+        self.rd = rundir.prepare(self.scenario, self.out, self.run_name, creds=self.creds, on_disk=on_disk)
         self.keys = wire.Keys(self.rd.run)
         self.endpoint = self.listen or f"tcp/127.0.0.1:{free_port()}"
         rundir.update_meta(self.rd, endpoint=self.endpoint, backend="local")
@@ -180,15 +210,16 @@ class LocalRun:
     def _common(self, user: str) -> list[str]:
         return [
             "--scenario", str(self.rd.scenario), "--run", self.rd.run,
-            "--connect", self.endpoint, "--secret", str(self.rd.secret(user)),
+            "--connect", self.endpoint, "--secret", SECRET_FD,
         ]
 
     def argv_for(self, name: str) -> list[str]:
+        """The child's command line; SECRET_FD stands for the pipe `spawn` hands it its secret in."""
         if name == "router":
             return self.py + [
                 "router", "--scenario", str(self.rd.scenario), "--run", self.rd.run,
-                "--credentials", str(self.rd.credentials), "--listen", self.endpoint,
-                "--config-out", str(self.out / "zenoh-router.json5"),
+                "--credentials", SECRET_FD, "--dictionary", str(self.out / "zenoh-users.txt"),
+                "--listen", self.endpoint, "--config-out", str(self.out / "zenoh-router.json5"),
             ]
         if name in ("world", "radio"):
             return self.py + [name] + self._common(name) + ["--out", str(self.out)]
@@ -201,16 +232,31 @@ class LocalRun:
         child = self.children.get(name) or Child(name, self.argv_for(name), self.rd.logs / f"{name}.log")
         self.children[name] = child
         logf = open(child.log_path, "ab")
-        child.popen = subprocess.Popen(
-            child.argv,
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE if name == "router" else logf,
-            stderr=logf,
-            env=self.env,
-            start_new_session=True,  # Ctrl-C reaches the launcher only; it stops the children in order
-            preexec_fn=_die_with_parent,
-        )
-        logf.close()
+        secret_r, secret_w = os.pipe()
+        try:
+            child.popen = subprocess.Popen(
+                [f"/dev/fd/{secret_r}" if a == SECRET_FD else a for a in child.argv],
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE if name == "router" else logf,
+                stderr=logf,
+                env=self.env,
+                pass_fds=(secret_r,),
+                start_new_session=True,  # Ctrl-C reaches the launcher only; it stops the children in order
+                preexec_fn=_die_with_parent,
+            )
+        except BaseException:
+            os.close(secret_w)
+            raise
+        finally:
+            os.close(secret_r)
+            logf.close()
+        if name == "router":
+            secret = json.dumps(self.creds)
+        else:
+            user = "recorder" if name == "recorder" else name
+            secret = json.dumps({"user": user, "password": self.creds[user]})
+        threading.Thread(target=_hand_secret, args=(child.popen.pid, secret_w, secret.encode()),
+                         name=f"secret-{name}", daemon=True).start()
         return child
 
     def _wait_router(self, child: Child) -> None:
@@ -356,7 +402,7 @@ class LocalRun:
         self._wait_router(router)
         from .outbox import Outbox
 
-        self.session = bus.open_session([self.endpoint], credentials.load_secret(self.rd.secret("control")))
+        self.session = bus.open_session([self.endpoint], credentials.Secret("control", self.creds["control"]))
         self.outbox = Outbox(self.session)
         self._subs = [
             self.session.declare_subscriber(self.keys.clock, self._on_clock),

@@ -253,9 +253,8 @@ class Recorder:
         # the FINISHED clock carries `ticks`; an hour's margin beyond that is still a time the
         # publish field holds, 10**12 is not
         self._tick_max = scenario.ticks + TICK_HZ * 3600
-        self._keys_max = 64 + 16 * len(self._robot_ids)  # publishers and topics a run can have
         self._topics: dict[str, tuple[wire.Kind | None, int | None, str]] = {}
-        self._robot_rate: dict[str, tuple[int, int]] = {}  # robot key -> (tick, messages at that tick)
+        self._robot_rate: dict[str, tuple[tuple[int, int], int]] = {}  # robot key -> ((tick, wall tick), messages)
 
         self._writer.add_metadata(
             METADATA_NAME,
@@ -302,9 +301,10 @@ class Recorder:
             return
         want, robot, name = self._topic_info(key, topic)
         if robot is not None:
-            # a robot's key: at most ROBOT_MESSAGES_PER_TICK a tick reach the log (before decoding:
-            # a flood must cost the recorder as little as possible)
-            tick_now = max(stats.last_tick, 0)
+            # a robot's key: at most ROBOT_MESSAGES_PER_TICK a tick reach the log, and a tick's
+            # worth of wall time (a stalled run's robots still report their fail-safe every
+            # second), before decoding: a flood must cost the recorder as little as possible
+            tick_now = (max(stats.last_tick, 0), recv_ns // TICK_NS)
             seen_tick, n = self._robot_rate.get(key, (tick_now, 0))
             n = n + 1 if seen_tick == tick_now else 1
             self._robot_rate[key] = (tick_now, n)
@@ -343,10 +343,7 @@ class Recorder:
         # numbered per publisher per key; `events` has several publishers, told apart by source
         publisher = f"{key}#{str(msg.source)[:40]}" if kind == wire.Kind.EVENT else key
         ks = stats.keys.get(publisher)
-        if ks is None:
-            if len(stats.keys) >= self._keys_max:
-                stats.drop("too_many_publishers", robot)
-                return
+        if ks is None:  # the ACL bounds the keys (a robot writes three); events' sources are the servers'
             ks = stats.keys[publisher] = KeyStats(last_tick=max(stats.last_tick, 0))
         ks.see(seq, max(stats.last_tick, 0))
 
@@ -386,8 +383,7 @@ class Recorder:
             info = expected_kind(topic)
             if info[1] is not None and info[1] not in self._robot_ids:
                 info = (info[0], None, info[2])  # not a robot of the run: the ACL lets no one write there
-            if len(self._topics) < self._keys_max:
-                self._topics[topic] = info
+            self._topics[topic] = info
             if info[1] is not None:
                 self.stats.robot_keys[key] = info[1]
         return info

@@ -224,16 +224,14 @@ def cmd_size_limit_bytes() -> int:
 # must not carry more than a user's controller plausibly reports.
 TELEMETRY_LIMIT_BYTES = 16 << 10
 
-# The most messages per second one robot's cmd or telemetry key passes at the router (Zenoh's
-# downsampling interceptor: a put closer than 1/freq to the last one passed on that key, from
-# that session, is dropped). A robot sends one of each per tick. In lockstep cmd n + 1 leaves
-# only after the world has cmd n, so two never arrive closer than a tick's round trip (over a
-# millisecond). Zenoh batches a client's puts, and a put delayed by a loaded machine arrives
-# beside the next: measured here at load 10-27, a 2 kHz cap dropped 1-10 % of puts sent 10-20 ms
-# apart, a 10 kHz cap 0-0.7 %, and cut a 20,000-put flood to 256. Not on radio/tx/K: a robot
-# sends several packets a tick back to back, which a minimum interval would drop (the radio
-# and the recorder cap those per tick).
-ROBOT_KEY_MAX_HZ = 10_000.0
+# Zenoh's downsampling interceptor does not fit a robot's keys, and swarmbed does not use it:
+# it drops any put closer than 1/freq to the last one passed on its key, and Zenoh batches a
+# client's puts, so on a loaded machine two puts sent 10-20 ms apart reach the router together.
+# Measured here (load 10-27): a 2 kHz cap dropped 1-10 % of puts sent 10-20 ms apart, a 10 kHz
+# cap 0-7 % (a 100 Hz publisher in a busy process), while cutting a 20,000-put flood to 256.
+# A lost cmd is a robot flying a stale command; on radio/tx/K, where a robot sends several
+# packets a tick back to back, it would lose packets outright. The servers cap each robot per
+# tick instead (world: one cmd a tick; radio: FLOOD_FACTOR x its budget; recorder: a few a tick).
 
 
 def low_pass_filter(scenario: Scenario, run: str) -> list[dict[str, Any]]:
@@ -261,17 +259,6 @@ def low_pass_filter(scenario: Scenario, run: str) -> list[dict[str, Any]]:
             "size_limit": TELEMETRY_LIMIT_BYTES,
         },
     ]
-
-
-def downsampling(scenario: Scenario, run: str) -> list[dict[str, Any]]:
-    """One rate limit per robot key (each rule keeps its own last-passed time per session, so
-    one rule per key: a mesh link that carries every robot's commands must not share one)."""
-    keys = Keys(run)
-    rules = [{"key_expr": key, "freq": ROBOT_KEY_MAX_HZ}
-             for k in scenario.robot_ids for key in (keys.cmd(k), keys.telemetry(k))]
-    if not rules:
-        return []
-    return [{"id": "robot-keys-rate", "flows": ["ingress"], "messages": ["put"], "rules": rules}]
 
 
 def router_config(
@@ -305,8 +292,20 @@ def router_config(
         },
         "access_control": access_control(scenario, run, creds, index),
         "low_pass_filter": low_pass_filter(scenario, run),
-        "downsampling": downsampling(scenario, run),
     }
+
+
+REDACTED = "<left out: the launcher holds it; `swarmbed router --credentials FILE --config-out` writes it>"
+
+
+def redacted(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The router's config without its password and with the dictionary marked as gone: a
+    record of the ACL and the limits for a local run, not a `zenohd -c` file."""
+    out = json.loads(json.dumps(cfg))
+    usrpwd = out["transport"]["auth"]["usrpwd"]
+    usrpwd["password"] = REDACTED
+    usrpwd["dictionary_file"] = REDACTED
+    return out
 
 
 def write_dictionary(path: Path, creds: dict[str, str]) -> Path:
@@ -337,6 +336,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(default: the number of --connect routers, unique when each connects to those before it)",
     )
     p.add_argument("--config-out", metavar="FILE", help="also write the generated config here (usable as `zenohd -c FILE`)")
+    p.add_argument("--dictionary", metavar="FILE", default=None,
+                   help="where to write Zenoh's user:password dictionary (default: beside --credentials); "
+                        "with --credentials /dev/fd/N (the launcher's pipe) it is removed once the router "
+                        "has read it, and --config-out leaves the passwords out")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -346,12 +349,23 @@ def run(args: argparse.Namespace) -> int:
         return 2
     scenario = load(args.scenario)
     creds = credentials.load(args.credentials)
-    dictionary = write_dictionary(Path(args.credentials).resolve().parent / DICTIONARY_FILE, creds)
+    # through the launcher's pipe, the passwords are in no file the run's other processes (the
+    # same user) could read: the dictionary Zenoh needs lives only until the router has read it
+    piped = credentials.is_pipe_path(args.credentials)
+    if args.dictionary:
+        dictionary_path = Path(args.dictionary)
+    elif piped:
+        print("swarmbed router: error: --credentials from a pipe needs --dictionary FILE", file=sys.stderr)
+        return 2
+    else:
+        dictionary_path = Path(args.credentials).resolve().parent / DICTIONARY_FILE
+    dictionary = write_dictionary(dictionary_path, creds)
     cfg = router_config(
         scenario, args.run, creds, dictionary, listen=args.listen, connect=args.connect, index=index
     )
     if args.config_out:
-        credentials.write_private(Path(args.config_out), json.dumps(cfg, indent=2) + "\n")
+        written = redacted(cfg) if piped else cfg
+        credentials.write_private(Path(args.config_out), json.dumps(written, indent=2) + "\n")
 
     stop = shutdown.on_signals()  # no lock in the handler: see swarmbed.shutdown
 
@@ -363,6 +377,9 @@ def run(args: argparse.Namespace) -> int:
     except zenoh.ZError as exc:
         print(f"swarmbed router: error: cannot listen on {args.listen} (is the port in use?): {exc}", file=sys.stderr)
         return 1
+    finally:
+        if piped:
+            dictionary.unlink(missing_ok=True)  # Zenoh has read it at open
     try:
         if args.connect:
             _wait_for_peers(session, len(args.connect), stop)

@@ -3,8 +3,9 @@
     OUT/
       scenario.toml        the scenario as resolved (defaults filled in, --robots/--seed/... applied)
       run.json             the run's name (the <run> of every key), clock, created time, versions
-      credentials.json     user -> password of every process of the run (mode 0600)
-      secrets/<user>.json  one process's own user and password (mode 0600)
+      credentials.json     user -> password of every process of the run (mode 0600); containers only
+      secrets/<user>.json  one process's own user and password (mode 0600); a local run writes
+                           control's alone (`swarmbed fault`), and viewer's with --view
       zenoh-router.json5   the router's generated config (also usable as `zenohd -c`)
       run.mcap             the log: every message of the run
       parts/<proc>.json    each server's final counters, merged into summary.json
@@ -98,9 +99,15 @@ def new_run_name() -> str:
     return "r" + _secrets.token_hex(4)
 
 
-def prepare(scenario: Scenario, out_dir: str | Path, run_name: str | None = None) -> RunDir:
+def prepare(scenario: Scenario, out_dir: str | Path, run_name: str | None = None, *,
+            creds: dict[str, str] | None = None, on_disk: tuple[str, ...] | None = None) -> RunDir:
     """Write the resolved scenario, run.json and fresh credentials into `out_dir`, after
-    removing what an earlier run left there (`remove_outputs`)."""
+    removing what an earlier run left there (`remove_outputs`).
+
+    `creds` are the run's passwords (default: fresh ones). `on_disk` names the users whose
+    secret files are written; None writes every one and credentials.json (containers mount
+    them). A local run keeps the passwords in the launcher and hands each process its own
+    through a pipe: on disk only what a user's command needs (`swarmbed fault`: control)."""
     path = Path(out_dir)
     path.mkdir(parents=True, exist_ok=True)
     removed = remove_outputs(path)
@@ -119,7 +126,12 @@ def prepare(scenario: Scenario, out_dir: str | Path, run_name: str | None = None
         )
         + "\n"
     )
-    credentials.write(path, credentials.generate(scenario))
+    creds = creds if creds is not None else credentials.generate(scenario)
+    if on_disk is None:
+        credentials.write(path, creds)
+    else:
+        credentials.write(path, {u: creds[u] for u in on_disk}, with_credentials_file=False)
+        (path / "credentials.json").unlink(missing_ok=True)
     return rd
 
 

@@ -258,13 +258,7 @@ def test_measure_session_open_and_put_to_callback_latency(router, open_as):
     for express in (False, True):
         pub = bus.publisher(robot, keys.cmd(ROBOT), express=express)
         lat = []
-        next_put = 0.0
         for _ in range(500):
-            # paced under the router's per-key rate limit (a robot's cmd: one a tick), which
-            # drops a put closer than 1/ROBOT_KEY_MAX_HZ to the last (router.downsampling)
-            while time.perf_counter() < next_put:
-                pass
-            next_put = time.perf_counter() + 1.5 / router_mod.ROBOT_KEY_MAX_HZ
             arrived.clear()
             t0 = time.perf_counter()
             pub.put(payload)

@@ -49,9 +49,12 @@ def test_a_whole_run_leaves_its_folder_and_no_process(tmp_path):
     out = tmp_path / "run"
     r = swarmbed("run", "minimal", "--out", str(out), "--duration", "2")
     assert r.returncode == 0, r.stdout + r.stderr
-    for name in ("run.mcap", "summary.json", "scenario.toml", "credentials.json"):
+    for name in ("run.mcap", "summary.json", "scenario.toml", "secrets/control.json"):
         assert (out / name).exists(), name
-    assert (out / "credentials.json").stat().st_mode & 0o777 == 0o600
+    # the launcher kept every other password in memory and piped each child its own (issue 17)
+    assert not (out / "credentials.json").exists() and not (out / "zenoh-users.txt").exists()
+    assert sorted(p.name for p in (out / "secrets").iterdir()) == ["control.json"]
+    assert (out / "secrets" / "control.json").stat().st_mode & 0o777 == 0o600
     summary = json.loads((out / "summary.json").read_text())
     assert summary["ticks"] == 100
     assert len(summary["digest"]) == 64

@@ -85,6 +85,9 @@ def recorder(router, open_as):
         r.kill()
 
 
+PACE_S = 0.021  # between two ticks of the synthetic run: over one tick of wall time
+
+
 def _publish_run(outboxes, robots: list[int], ticks: int, first_tick: int = 0, swarm: int = 0) -> Counter:
     """A lockstep-shaped run from the world, the radio and each robot's own session; the messages per key.
 
@@ -99,7 +102,13 @@ def _publish_run(outboxes, robots: list[int], ticks: int, first_tick: int = 0, s
         box.outbox.send(key, msg)
         sent[key] += 1
 
+    next_tick_s = time.monotonic()
     for tick in range(first_tick, first_tick + ticks):
+        # a robot's key brings the recorder at most a few messages a tick of wall time
+        # (recorder.ROBOT_MESSAGES_PER_TICK): one tick at a time, as a run does
+        while time.monotonic() < next_tick_s:
+            pass
+        next_tick_s = time.monotonic() + PACE_S
         t = tick * TICK_S
         send(world, keys.clock, wire.Clock(tick, t, int(wire.ClockMode.LOCKSTEP), int(wire.RunState.RUNNING)))
         for k in list(robots) + list(range(100, 100 + swarm)):

@@ -142,7 +142,7 @@ def test_tx_size_limit_passes_every_legal_tx_and_little_more(scenario):
     # the most a sender can smuggle past the filter, with the narrowest other fields
     smallest = [p for p in range(n, n + 64) if len(wire.encode(wire.Tx(tick=0, medium=0, dest=0, payload=bytes(p)))) <= limit]
     assert n <= max(smallest) <= n + 20
-    [lpf] = router.low_pass_filter(scenario, "r")
+    lpf = router.low_pass_filter(scenario, "r")[0]
     assert lpf["key_exprs"] == [Keys("r").tx("*")] and lpf["size_limit"] == limit and lpf["flows"] == ["ingress"]
 
 
