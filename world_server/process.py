@@ -30,8 +30,8 @@ from __future__ import annotations
 
 import itertools
 import json
-import math
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable

@@ -5,7 +5,6 @@ one before a single byte reaches a server (router.py says why its downsampling i
 from __future__ import annotations
 
 import json
-import time
 
 from swarmbed import bus
 from swarmbed import router as router_mod

@@ -108,7 +108,6 @@ def test_a_flood_on_a_robots_key_is_rate_limited_and_counted(tmp_path):
 
 
 def test_an_exception_inside_is_one_message_counted_not_a_crash(tmp_path, monkeypatch):
-    keys = wire.Keys(RUN)
     rec, f = recorder(tmp_path)
     msgs, _ = synthetic_messages(RUN, 4, 20)
     real = ms.to_json
