@@ -49,9 +49,12 @@ def test_a_whole_run_leaves_its_folder_and_no_process(tmp_path):
     out = tmp_path / "run"
     r = swarmbed("run", "minimal", "--out", str(out), "--duration", "2")
     assert r.returncode == 0, r.stdout + r.stderr
-    for name in ("run.mcap", "summary.json", "scenario.toml", "credentials.json"):
+    for name in ("run.mcap", "summary.json", "scenario.toml", "secrets/control.json"):
         assert (out / name).exists(), name
-    assert (out / "credentials.json").stat().st_mode & 0o777 == 0o600
+    # the launcher kept every other password in memory and piped each child its own (issue 17)
+    assert not (out / "credentials.json").exists() and not (out / "zenoh-users.txt").exists()
+    assert sorted(p.name for p in (out / "secrets").iterdir()) == ["control.json"]
+    assert (out / "secrets" / "control.json").stat().st_mode & 0o777 == 0o600
     summary = json.loads((out / "summary.json").read_text())
     assert summary["ticks"] == 100
     assert len(summary["digest"]) == 64
@@ -142,3 +145,26 @@ def test_ctrl_c_mid_run_exits_130_and_stops_every_child(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True and summary["success"] is False
     assert all(code is not None for code in summary["exit_codes"].values()), summary["exit_codes"]
+
+
+@pytest.mark.timeout(300)
+def test_after_the_world_is_sigkilled_the_summary_is_built_from_the_log(tmp_path):
+    """Issue 17, item 7: the world writes its counters only when it ends; killed, the summary
+    says what the log holds (ticks, the digest of its truth frames) instead of 0 ticks."""
+    out = tmp_path / "run"
+    with long_run(out) as proc:
+        world = wait_until_ticking(proc, out)["world"]
+        mcap = out / "run.mcap"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and (not mcap.exists() or mcap.stat().st_size < 200_000):
+            time.sleep(0.1)  # polling the log's size: a chunk per simulated second is flushed
+        os.kill(world.pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 1, stdout + stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["ticks"] >= 50, summary["ticks"]
+    assert summary["from_log"]["truth_frames"] >= 50
+    assert summary["success"] is False
+    if summary["digest"]:  # frames 0..n all logged: the world's own digest of those ticks
+        assert len(summary["digest"]) == 64
+    assert no_leftovers(out) == []
