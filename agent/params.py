@@ -154,4 +154,8 @@ class AgentParams:
     max_tilt_cmd_rad: float = 0.35  # the navigation controller's limit (the world's stabiliser's too)
     max_yaw_cmd_rad: float = 0.5
     telemetry_every_ticks: int = 1
+    # the telemetry rides inside the command (one message out per cycle) instead of going
+    # on robot/K/telemetry by itself; the log is the same either way. A live view
+    # (`swarmbed run --view`), which reads robot/*/telemetry, turns it off.
+    telemetry_with_cmd: bool = True
     failsafe_hold_s: float = 0.5  # world or radio silent this long: hold, then land

@@ -40,17 +40,52 @@ RX_WAIT_S = 2.0  # lockstep: how long a frame waits for the radio batch it was p
 WORLD_SILENT_S = 1.0  # wall time without a sense frame before the robot reports failsafe
 
 
+def _ids(text: str) -> list[int]:
+    import argparse
+
+    try:
+        ids = [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected robot ids like 3,4,5") from None
+    if not ids or min(ids) < 0 or len(set(ids)) != len(ids):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected distinct robot ids >= 0, like 3,4,5")
+    return ids
+
+
 def add_arguments(p):
-    p.add_argument("--id", type=int, required=True, help="this robot's id K")
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument("--id", type=int, help="this robot's id K")
+    who.add_argument("--ids", type=_ids, help="a pack: these robots in one process, each its own brain (K,K,...)")
+    p.add_argument("--floor", action="store_true",
+                   help="no brain: answer every frame with motors off (the messaging floor `swarmbed bench --floor` measures)")
+    p.add_argument("--control-fd", type=int, default=None,
+                   help="a pack: the fd the launcher writes its robots' faults to (kill|freeze|thaw|restart K per line)")
     add_process_arguments(p)
 
 
+def send_decision(outbox: Outbox, k: int, keys: tuple[str, str, str], tick: int, d, with_cmd: bool) -> None:
+    """A brain's decision on the bus: its packets, then its command (with its telemetry inside
+    when `with_cmd`: one message instead of two), else the telemetry after it."""
+    key_tx, key_cmd, key_tel = keys
+    send = outbox.send
+    for out in d.tx:
+        send(key_tx, wire.Tx(tick, int(out.medium), out.dest, out.payload))
+    tel = b""
+    if d.telemetry is not None and with_cmd:
+        tel = outbox.encode_for(key_tel, d.telemetry)
+    send(key_cmd, wire.Cmd(k, tick, d.pitch_rad, d.roll_rad, d.yaw_rad, d.thrust_frac, d.flags, len(d.tx), tel))
+    if d.telemetry is not None and not with_cmd:
+        send(key_tel, d.telemetry)
+
+
 class AgentProcess:
-    def __init__(self, view: AgentView, run: str, session):
+    def __init__(self, view: AgentView, run: str, session, *, floor: bool = False):
         self.view = view
         self.k = view.robot_id
+        self.name = f"robot {self.k}"
         self.keys = wire.Keys(run)
-        self.brain = Brain(view)
+        self.floor = floor  # no brain: the messaging floor (`swarmbed bench --floor`)
+        self.brain = None if floor else Brain(view)
         self.outbox = Outbox(session)
         self.cond = threading.Condition()  # guards rx, between the rx callback and the control thread
         self.rx: dict[int, list[wire.RxPacket]] = {}
@@ -89,6 +124,9 @@ class AgentProcess:
         try:
             while (data := self._frames.recv()) is not None:
                 self.last_frame_s = time.monotonic()
+                if self.floor:
+                    self._floor_cycle(data)
+                    continue
                 try:
                     sense = wire.decode(data, wire.Sense)
                 except wire.WireError as exc:
@@ -117,13 +155,20 @@ class AgentProcess:
 
     def _cycle(self, sense: wire.Sense) -> None:
         d = self.brain.step(sense, self._packets_for(sense))
-        send = self.outbox.send
-        for out in d.tx:
-            send(self._key_tx, wire.Tx(sense.tick, int(out.medium), out.dest, out.payload))
-        send(self._key_cmd, wire.Cmd(self.k, sense.tick, d.pitch_rad, d.roll_rad, d.yaw_rad, d.thrust_frac, d.flags, len(d.tx)))
-        if d.telemetry is not None:
-            send(self._key_tel, d.telemetry)
+        keys = (self._key_tx, self._key_cmd, self._key_tel)
+        send_decision(self.outbox, self.k, keys, sense.tick, d, self.view.params.telemetry_with_cmd)
         self.last_tick = sense.tick
+        self.steps += 1
+
+    def _floor_cycle(self, data: bytes) -> None:
+        """One frame in, one command out, nothing between: motors off, no packets, no telemetry."""
+        try:
+            _, tick = wire.sense_head(data)
+        except wire.WireError:
+            self.malformed += 1
+            return
+        self.outbox.send(self._key_cmd, wire.Cmd(self.k, tick, 0.0, 0.0, 0.0, 0.0, 0, 0))
+        self.last_tick = tick
         self.steps += 1
 
     # -- the event loop: life and failsafe -----------------------------------------------
@@ -153,23 +198,30 @@ class AgentProcess:
 
 
 async def _main(args) -> int:
-    view = agent_view(load(args.scenario), args.id)
+    scenario = load(args.scenario)
+    view = agent_view(scenario, args.id) if args.ids is None else None
     bus.one_runtime_thread()
     session = bus.open_session(args.connect, credentials.load_secret(args.secret))
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop.set)
-    proc = AgentProcess(view, args.run, session)
+    if view is None:
+        from .pack import PackProcess
+
+        proc = PackProcess(scenario, args.ids, args.run, session, floor=args.floor, control_fd=args.control_fd)
+    else:
+        proc = AgentProcess(view, args.run, session, floor=args.floor)
     try:
         await proc.run(stop)
     finally:
         proc.close()
         session.close()
-    log.info("robot %d stopped after %d steps", proc.k, proc.steps)
+    log.info("%s stopped after %d steps", proc.name, proc.steps)
     return 1 if proc.failed else 0
 
 
 def run(args) -> int:
-    logging.basicConfig(level=logging.WARNING, format=f"%(asctime)s robot-{args.id} %(levelname)s %(message)s")
+    who = f"robot-{args.id}" if args.ids is None else f"pack-{','.join(map(str, args.ids))}"
+    logging.basicConfig(level=logging.WARNING, format=f"%(asctime)s {who} %(levelname)s %(message)s")
     return asyncio.run(_main(args))

@@ -16,6 +16,10 @@ recorder, N agents) and reports, per size:
   radio_packets_per_s    packets the radio emulator gated
   inprocess_us_per_robot_tick   the same pure core stepped in one process, no messaging
   distributed_over_inprocess    the ratio of the two costs: the price of isolation
+  floor (`--floor`)      the same run again, same topology (router and its ACL, the world's
+                         barrier, the radio, the recorder), with agents that have no brain:
+                         each answers its frame with one command (`swarmbed agent --floor`);
+                         real_over_floor is the ratio of the CPU per robot-tick, both measured here
 
 as a table on the terminal, JSON (`--json`), and a PNG of each figure against N.
 `--only world|radio|inprocess` runs just that part's micro-benchmark.
@@ -47,7 +51,7 @@ FIELDS = (
     "robots", "clock", "ticks", "wall_s", "realtime_factor", "ticks_on_time_frac", "latency_p50_ms",
     "latency_p99_ms", "cpu_us_per_robot_tick", "rss_mb_per_agent_mean", "rss_mb_per_agent_max",
     "uss_mb_per_agent_mean", "pss_mb_per_agent_mean", "window_ticks", "window_realtime_factor", "router_msgs_per_s", "radio_packets_per_s", "inprocess_us_per_robot_tick", "distributed_over_inprocess",
-    "gaps", "robots_hung", "load_avg",
+    "gaps", "robots_hung", "load_avg", "pack", "agent_processes", "floor", "real_over_floor",
 )
 
 
@@ -59,6 +63,9 @@ def add_arguments(p):
     p.add_argument("--json", default=None, metavar="FILE", help="write the results here (and a PNG beside it)")
     p.add_argument("--only", choices=("world", "radio", "inprocess"), default=None)
     p.add_argument("--keep", default=None, metavar="DIR", help="keep each size's run folder under DIR")
+    p.add_argument("--floor", action="store_true",
+                   help="also run each size with brainless agents (the messaging floor) and print real/floor")
+    p.add_argument("--pack", type=int, default=None, metavar="K", help="K robots per agent process (default 1)")
 
 
 def inprocess_cost(scenario, ticks: int) -> dict:
@@ -140,7 +147,7 @@ class WindowSampler(threading.Thread):
             if sample[0] >= self.end_tick:
                 break
         for name, c in list(self.lr.children.items()):
-            if c.popen is None or not name.startswith("robot-"):
+            if c.popen is None or not name.startswith(AGENT_PREFIXES):
                 continue
             try:
                 m = psutil.Process(c.popen.pid).memory_full_info()
@@ -162,8 +169,11 @@ def _covers(sample: dict[str, float], first: dict[str, float]) -> bool:
     return first.keys() <= sample.keys()
 
 
+AGENT_PREFIXES = ("robot-", "pack-")  # one process per robot, or one per pack
+
+
 def _kind(name: str) -> str:
-    return "agents" if name.startswith("robot-") else name
+    return "agents" if name.startswith(AGENT_PREFIXES) else name
 
 
 def cost_per_robot_tick(cpu_s_by_process: dict[str, float], ticks: int, robots: int) -> dict[str, float]:
@@ -182,14 +192,16 @@ def cost_per_robot_tick(cpu_s_by_process: dict[str, float], ticks: int, robots: 
     return per
 
 
-def bench_size(scenario, n: int, clock: str, duration_s: float, keep: Path | None) -> dict:
+def bench_size(scenario, n: int, clock: str, duration_s: float, keep: Path | None,
+               pack: int | None = None, floor: bool = False) -> dict:
     from .launcher import LocalRun, resolve
 
-    sc = resolve(scenario, robots=n, clock=clock, duration_s=duration_s)
-    folder = Path(tempfile.mkdtemp(prefix=f"swarmbed-bench-{n}-")) if keep is None else keep / f"robots-{n}"
+    sc = resolve(scenario, robots=n, clock=clock, duration_s=duration_s, pack=pack)
+    what = f"robots-{n}" + ("-floor" if floor else "")
+    folder = Path(tempfile.mkdtemp(prefix=f"swarmbed-bench-{what}-")) if keep is None else keep / what
     load_before = os.getloadavg()[0]  # the machine is shared: every figure says how busy it was
     try:
-        lr = LocalRun(sc, folder, progress=False)
+        lr = LocalRun(sc, folder, progress=False, floor=floor)
         total = sc.ticks
         sampler = WindowSampler(lr, max(1, round(0.05 * total)), max(2, total - max(1, round(0.02 * total))))
         sampler.start()
@@ -213,7 +225,7 @@ def bench_size(scenario, n: int, clock: str, duration_s: float, keep: Path | Non
             by_name["world"] = float(world.get("cpu_s", 0.0))
         per = cost_per_robot_tick(by_name, window_ticks or ticks, n)
         mem = list(sampler.memory.values()) or [
-            {"rss": st["rss_bytes"], "uss": None, "pss": None} for name, st in lr.process_stats.items() if name.startswith("robot-")
+            {"rss": st["rss_bytes"], "uss": None, "pss": None} for name, st in lr.process_stats.items() if name.startswith(AGENT_PREFIXES)
         ]
         rss = [m["rss"] / 2**20 for m in mem]
         uss = [m["uss"] / 2**20 for m in mem if m.get("uss") is not None]
@@ -236,11 +248,14 @@ def bench_size(scenario, n: int, clock: str, duration_s: float, keep: Path | Non
             "pss_mb_per_agent_mean": sum(pss) / len(pss) if pss else None,
             "window_ticks": window_ticks,
             "window_realtime_factor": window_ticks * TICK_S / window_wall if window_wall > 0 else None,
-            "router_msgs_per_s": recorder.get("messages_total", 0) / wall if wall else None,
+            # what came over the bus (a command carrying its telemetry is one message, logged as two)
+            "router_msgs_per_s": recorder.get("bus_messages_total", recorder.get("messages_total", 0)) / wall if wall else None,
             "radio_packets_per_s": radio.get("counters", {}).get("accepted", 0) / wall if wall else None,
             "gaps": recorder.get("gaps_total"),
             "robots_hung": len(world.get("robots_hung", [])),
             "load_avg": [round(load_before, 2), round(os.getloadavg()[0], 2)],
+            "pack": sc.pack,
+            "agent_processes": len(lr.agent_names),
         }
     finally:
         if keep is None:
@@ -257,17 +272,25 @@ def _fmt(v, width=9) -> str:
 
 def table(rows: list[dict]) -> str:
     head = ["N", "clock", "RTF", "on time", "p50 ms", "p99 ms", "µs/r-t", "agent µs", "world µs",
-            "RSS MB", "PSS MB", "msgs/s", "pkts/s", "inproc µs", "ratio", "load"]
+            "RSS MB", "PSS MB", "msgs/s", "pkts/s", "inproc µs", "ratio", "load", "pack"]
+    floor = any(r.get("floor") for r in rows)
+    if floor:
+        head += ["floor RTF", "floor µs", "fl agent", "real/floor"]
     lines = [" ".join(h.rjust(9) for h in head)]
     for r in rows:
         per = r["cpu_us_per_robot_tick"]
-        lines.append(" ".join(_fmt(v) for v in (
+        vals = [
             r["robots"], r["clock"], r["realtime_factor"], r["ticks_on_time_frac"], r["latency_p50_ms"],
             r["latency_p99_ms"], per["total"], per["agents"], per["world"], r["rss_mb_per_agent_mean"],
             r.get("pss_mb_per_agent_mean"),
             r["router_msgs_per_s"], r["radio_packets_per_s"], r.get("inprocess_us_per_robot_tick"),
-            r.get("distributed_over_inprocess"), max(r["load_avg"]) if r.get("load_avg") else None,
-        )))
+            r.get("distributed_over_inprocess"), max(r["load_avg"]) if r.get("load_avg") else None, r.get("pack", 1),
+        ]
+        if floor:
+            f = r.get("floor") or {}
+            fper = f.get("cpu_us_per_robot_tick") or {}
+            vals += [f.get("realtime_factor"), fper.get("total"), fper.get("agents"), r.get("real_over_floor")]
+        lines.append(" ".join(_fmt(v) for v in vals))
     return "\n".join(lines)
 
 
@@ -325,17 +348,25 @@ def run(args) -> int:
     for n in sizes:
         from .launcher import resolve
 
-        sc_n = resolve(scenario, robots=n, clock=args.clock, duration_s=args.duration)
+        sc_n = resolve(scenario, robots=n, clock=args.clock, duration_s=args.duration, pack=args.pack)
         base = inprocess_cost(sc_n, ticks)
         if args.only == "inprocess":
             print(json.dumps({"robots": n, **base}))
             continue
         print(f"bench: {n} robots, {args.clock}, {args.duration:g} s ...", file=sys.stderr, flush=True)
-        row = bench_size(scenario, n, args.clock, args.duration, keep)
+        row = bench_size(scenario, n, args.clock, args.duration, keep, pack=args.pack)
         row["inprocess_us_per_robot_tick"] = base["us_per_robot_tick"]
         row["inprocess_by_component_us"] = base["by_component_us"]
         total = row["cpu_us_per_robot_tick"]["total"]
         row["distributed_over_inprocess"] = total / base["us_per_robot_tick"] if base["us_per_robot_tick"] else None
+        if args.floor:
+            print(f"bench: {n} robots, {args.clock}, {args.duration:g} s, the floor (no brains) ...", file=sys.stderr, flush=True)
+            f = bench_size(scenario, n, args.clock, args.duration, keep, pack=args.pack, floor=True)
+            row["floor"] = {k: f[k] for k in ("realtime_factor", "ticks_on_time_frac", "latency_p50_ms", "latency_p99_ms",
+                                              "cpu_us_per_robot_tick", "pss_mb_per_agent_mean", "router_msgs_per_s",
+                                              "window_ticks", "load_avg")}
+            ftotal = f["cpu_us_per_robot_tick"]["total"]
+            row["real_over_floor"] = total / ftotal if ftotal else None
         rows.append(row)
     if not rows:
         return 0

@@ -252,9 +252,14 @@ def publisher(
 
 
 def subscribe(
-    session: zenoh.Session, key: str, callback: Callable[[str, bytes], None]
+    session: zenoh.Session, key: str, callback: Callable[[str, bytes], None], *, direct: bool = False
 ) -> zenoh.Subscriber:
-    """A subscriber calling `callback(key, payload)` on Zenoh's thread; exceptions are logged, not raised."""
+    """A subscriber calling `callback(key, payload)` on Zenoh's thread; exceptions are logged, not raised.
+
+    `direct`: on Zenoh's network thread itself, not on a Python thread of its own per
+    subscriber (a pack's 2K subscribers would be 2K threads and a hand-over per frame);
+    only for a callback that files the sample and returns, and never puts.
+    """
 
     def on_sample(sample: zenoh.Sample) -> None:
         try:
@@ -262,7 +267,7 @@ def subscribe(
         except Exception:
             log.exception("subscriber callback on %s failed", key)
 
-    return session.declare_subscriber(key, on_sample)
+    return session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False) if direct else on_sample)
 
 
 def subscribe_msgs(
@@ -272,6 +277,7 @@ def subscribe_msgs(
     callback: Callable[[str, M], None],
     *,
     on_malformed: Callable[[], None] | None = None,
+    direct: bool = False,
 ) -> zenoh.Subscriber:
     """A subscriber calling `callback(key, message)` with each sample decoded as `schema` (a wire type).
 
@@ -297,7 +303,7 @@ def subscribe_msgs(
             if on_malformed is not None:
                 on_malformed()
 
-    return subscribe(session, key, on_payload)
+    return subscribe(session, key, on_payload, direct=direct)
 
 
 class Newest:

@@ -11,6 +11,7 @@ nothing more. The users of a run:
     control     the launcher and `swarmbed fault`
     viewer      a live view of the run (`swarmbed run --view`): reads truth, events, telemetry
     robot-K     robot K, for each K in `scenario.robot_ids`
+    pack-J      agent process J of a packed run (`pack` > 1): the robots of `scenario.packs()[J]`
 
 `write(out_dir, creds)` lays them out as
 
@@ -55,9 +56,15 @@ def robot_user(k: int) -> str:
     return f"robot-{k}"
 
 
+def pack_user(j: int) -> str:
+    """The user of agent process j of a packed run (`Scenario.packs()`): its robots' rights only."""
+    return f"pack-{j}"
+
+
 def users(scenario: Scenario) -> list[str]:
-    """Every user of a run: the servers, then one per robot, by id."""
-    return [*SERVER_USERS, *(robot_user(k) for k in scenario.robot_ids)]
+    """Every user of a run: the servers, then one per robot, by id (and one per pack when packed)."""
+    packs = [pack_user(j) for j in range(len(scenario.packs()))] if scenario.pack > 1 else []
+    return [*SERVER_USERS, *(robot_user(k) for k in scenario.robot_ids), *packs]
 
 
 def generate(scenario: Scenario) -> dict[str, str]:

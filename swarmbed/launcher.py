@@ -65,6 +65,9 @@ def add_arguments(p):
     p.add_argument("--trials", type=int, default=1, help="independent trials with consecutive seeds")
     p.add_argument("--clock", choices=("lockstep", "realtime"), default=None)
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="simulated seconds")
+    p.add_argument("--pack", type=int, default=None, metavar="K",
+                   help="K robots per agent process, each its own brain (default: the scenario's pack, 1; "
+                        "README: Packing)")
     p.add_argument("--out", default=None,
                    help="the run folder (default runs/<scenario>-<time>); an earlier run there is replaced: "
                         "the files swarmbed wrote for it are removed first, others are kept")
@@ -81,6 +84,7 @@ def resolve(
     clock: str | None = None,
     duration_s: float | None = None,
     launch_interval_s: float | None = None,
+    pack: int | None = None,
 ) -> Scenario:
     """The scenario with the command line's overrides applied (what the run folder keeps)."""
     sc = scenario
@@ -98,6 +102,10 @@ def resolve(
     if launch_interval_s is not None:
         swarm = replace(sc.agent.swarm, launch_interval_s=launch_interval_s)
         changes["agent"] = replace(sc.agent, swarm=swarm)
+    if pack is not None:
+        if pack < 1:
+            raise ConfigError(f"--pack {pack}: expected at least 1 robot per process")
+        changes["pack"] = pack
     return sc.replace(**changes) if changes else sc
 
 
@@ -121,6 +129,7 @@ class Child:
     popen: subprocess.Popen | None = None
     frozen: bool = False
     restarts: int = 0
+    control_fd: int | None = None  # a pack: the write end of its fault pipe (`agent --control-fd`)
 
     @property
     def alive(self) -> bool:
@@ -147,11 +156,20 @@ class LocalRun:
     progress: bool = True
     view: bool = False
     run_name: str | None = None
+    floor: bool = False  # agents with no brain (`swarmbed bench --floor`): the messaging floor
     children: dict[str, Child] = field(default_factory=dict)
     process_stats: dict[str, dict] = field(default_factory=dict)
 
     def __post_init__(self):
+        if self.view and self.scenario.agent.telemetry_with_cmd:
+            # the live view reads robot/*/telemetry: the robots send it there, not inside their commands
+            self.scenario = self.scenario.replace(agent=replace(self.scenario.agent, telemetry_with_cmd=False))
         self.rd = rundir.prepare(self.scenario, self.out, self.run_name)
+        # a packed run: robot -> the name of its agent process, and each packed robot's state
+        self.pack_of = {k: f"pack-{j}" for j, ids in enumerate(self.scenario.packs()) for k in ids} \
+            if self.scenario.pack > 1 else {}
+        self.pack_state = dict.fromkeys(self.pack_of, "alive")  # alive | frozen | dead
+        self.pack_restarts: dict[str, int] = {}
         self.keys = wire.Keys(self.rd.run)
         self.endpoint = self.listen or f"tcp/127.0.0.1:{free_port()}"
         rundir.update_meta(self.rd, endpoint=self.endpoint, backend="local")
@@ -187,15 +205,31 @@ class LocalRun:
             return self.py + [name] + self._common(name) + ["--out", str(self.out)]
         if name == "recorder":
             return self.py + ["record"] + self._common("recorder") + ["--out", str(self.out)]
+        floor = ["--floor"] if self.floor else []
+        if name.startswith("pack-"):
+            ids = self.scenario.packs()[int(name.split("-")[1])]
+            return self.py + ["agent", "--ids", ",".join(map(str, ids))] + self._common(name) + floor
         k = int(name.split("-")[1])
-        return self.py + ["agent", "--id", str(k)] + self._common(name)
+        return self.py + ["agent", "--id", str(k)] + self._common(name) + floor
+
+    @property
+    def agent_names(self) -> list[str]:
+        """The agent processes: robot-K, one per robot, or pack-J, one per pack."""
+        if self.pack_of:
+            return [f"pack-{j}" for j in range(len(self.scenario.packs()))]
+        return [f"robot-{k}" for k in self.scenario.robot_ids]
 
     def spawn(self, name: str) -> Child:
         child = self.children.get(name) or Child(name, self.argv_for(name), self.rd.logs / f"{name}.log")
         self.children[name] = child
         logf = open(child.log_path, "ab")
+        argv, pass_fds = child.argv, ()
+        if name.startswith("pack-"):
+            r, child.control_fd = os.pipe()
+            argv, pass_fds = argv + ["--control-fd", str(r)], (r,)
         child.popen = subprocess.Popen(
-            child.argv,
+            argv,
+            pass_fds=pass_fds,
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE if name == "router" else logf,
             stderr=logf,
@@ -204,6 +238,8 @@ class LocalRun:
             preexec_fn=_die_with_parent,
         )
         logf.close()
+        for fd in pass_fds:
+            os.close(fd)
         return child
 
     def _wait_router(self, child: Child) -> None:
@@ -276,6 +312,8 @@ class LocalRun:
 
     def _signal_robots(self, action: str, robots) -> list[int]:
         """SIGKILL, SIGSTOP, SIGCONT or a new process for each robot; the robots it changed."""
+        if self.pack_of:
+            return self._order_packs(action, robots)
         done = []
         for k in robots:
             c = self.children.get(f"robot-{k}")
@@ -298,6 +336,32 @@ class LocalRun:
                 self.spawn(c.name)
             else:
                 continue
+            done.append(k)
+        return done
+
+    def _order_packs(self, action: str, robots) -> list[int]:
+        """The same faults on packed robots: an order to the robot's pack, which acts on that robot
+        alone (`agent.pack`); the process, and the pack's other robots, go on."""
+        becomes = {"kill": ("dead", {"alive", "frozen"}), "freeze": ("frozen", {"alive"}),
+                   "thaw": ("alive", {"frozen"}), "respawn": ("alive", {"dead"})}
+        new, allowed = becomes[action]
+        done = []
+        for k in robots:
+            c = self.children.get(self.pack_of.get(k, ""))
+            if c is None or not c.alive or c.control_fd is None:
+                log.warning("fault %s: robot %s has no live pack in this run", action, k)
+                continue
+            if self.pack_state[k] not in allowed:
+                continue
+            order = "restart" if action == "respawn" else action
+            try:
+                os.write(c.control_fd, f"{order} {k}\n".encode())
+            except OSError as exc:
+                log.warning("fault %s: robot %s's pack did not take the order: %s", action, k, exc)
+                continue
+            self.pack_state[k] = new
+            if action == "respawn":
+                self.pack_restarts[f"robot-{k}"] = self.pack_restarts.get(f"robot-{k}", 0) + 1
             done.append(k)
         return done
 
@@ -359,8 +423,8 @@ class LocalRun:
         self.spawn("recorder")
         self._wait_alive({"recorder"}, "the recorder")
         self.spawn("radio")
-        for k in self.scenario.robot_ids:
-            self.spawn(f"robot-{k}")
+        for name in self.agent_names:
+            self.spawn(name)
         self._wait_alive({"radio"} | {f"robot/{k}" for k in self.scenario.robot_ids}, "the radio and the agents")
         self.spawn("world")
         self.viewer = None
@@ -410,7 +474,7 @@ class LocalRun:
                 self.viewer.close()
         # the world before the radio: a world already stopping takes the radio's going for
         # the stop it is, not for the radio's death
-        order = [n for n in self.children if n.startswith("robot-")] + ["world", "radio", "recorder"]
+        order = [n for n in self.children if n.startswith(("robot-", "pack-"))] + ["world", "radio", "recorder"]
         for name in order:
             c = self.children.get(name)
             if c and c.alive:
@@ -427,6 +491,11 @@ class LocalRun:
                     log.warning("%s did not stop in time: killed", name)
                     c.popen.kill()
                     c.popen.wait()
+        for c in self.children.values():
+            if c.control_fd is not None:
+                with contextlib.suppress(OSError):
+                    os.close(c.control_fd)
+                c.control_fd = None
         if self.session is not None:
             with contextlib.suppress(Exception):
                 for s in self._subs:
@@ -486,7 +555,7 @@ class LocalRun:
                 interrupted=interrupted,
                 faults=self.faults_done,
                 exit_codes={n: c.popen.returncode for n, c in self.children.items() if c.popen is not None},
-                restarts={n: c.restarts for n, c in self.children.items() if c.restarts},
+                restarts={n: c.restarts for n, c in self.children.items() if c.restarts} | self.pack_restarts,
             )
 
 
@@ -526,7 +595,7 @@ def plan_runs(args) -> tuple[Path, list[tuple[Path, Scenario]]]:
                 parts = ([f"robots-{n}"] if n is not None else []) + ([f"li-{li:g}"] if li is not None else [])
                 point = out / "_".join(parts)
             for t in range(args.trials):
-                sc = resolve(base, n, seed0 + t, args.clock, args.duration, li)
+                sc = resolve(base, n, seed0 + t, args.clock, args.duration, li, getattr(args, "pack", None))
                 runs.append((point / f"trial-{t + 1:02d}" if args.trials > 1 else point, sc))
     return out, runs
 
@@ -554,6 +623,9 @@ def run(args) -> int:
     clear_earlier_runs(out, [p for p, _ in runs])
     if args.backend == "docker":
         from . import deploy
+
+        if any(sc.pack > 1 for _, sc in runs):
+            raise ConfigError("--backend docker runs one container per robot: packing (pack > 1) is for local runs")
 
         rc = 0
         for path, sc in runs:

@@ -54,6 +54,15 @@ class Outbox:
             self.sent += 1
         pub.put(wire.encode(msg, seq))
 
+    def encode_for(self, key: str, msg) -> bytes:
+        """`msg` encoded with the next sequence number of `key`, not sent: a message that
+        travels inside another (a robot's telemetry inside its command) and is logged as
+        if it had come on `key`, gaps counted as for any other."""
+        with self._lock:
+            seq = self._seq.get(key, 0)
+            self._seq[key] = seq + 1
+        return wire.encode(msg, seq)
+
     def close(self) -> None:
         with self._lock:
             for pub in self._pubs.values():

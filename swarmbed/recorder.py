@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
+import msgspec
 import numpy as np
 from mcap import records
 from mcap.data_stream import RecordBuilder
@@ -96,6 +97,7 @@ class RecorderStats:
     keys: dict[str, KeyStats] = field(default_factory=dict)  # by key ('key#source' for events)
     malformed: int = 0
     malformed_by_key: Counter = field(default_factory=Counter)
+    bus_messages: int = 0  # as they came over Zenoh (a command with its telemetry inside is one)
     chunks: int = 0
     bytes_written: int = 0
     last_tick: int = -1
@@ -108,6 +110,7 @@ class RecorderStats:
         return {
             "messages": dict(sorted(self.messages.items())),
             "messages_total": sum(self.messages.values()),
+            "bus_messages_total": self.bus_messages,
             "views": dict(sorted(self.views.items())),
             "keys": len(self.keys),
             "gaps_total": self.gaps_total,
@@ -177,11 +180,20 @@ class Recorder:
 
     # -- the hot path ------------------------------------------------------------------
 
-    def on_message(self, key: str, payload: bytes, recv_ns: int) -> None:
-        """Record one message received at `recv_ns` (wall clock, ns since the epoch)."""
+    def on_message(self, key: str, payload: bytes, recv_ns: int, *, inside: wire.Kind | None = None) -> None:
+        """Record one message received at `recv_ns` (wall clock, ns since the epoch).
+
+        A command that carries its robot's telemetry (`Cmd.telemetry`) is logged as two
+        messages, the telemetry on robot/K/telemetry as if it had come there by itself
+        (`inside`: the kind it must be), so the log reads the same either way.
+        """
+        if inside is None:
+            self.stats.bus_messages += 1
         try:
             topic = ms.topic_of(key, self.keys)
             msg, seq = wire.decode_any(payload)
+            if inside is not None and msg.KIND != inside:
+                raise wire.WireError(f"a {msg.KIND.name} inside a command, expected {inside.name}")
         except wire.WireError as exc:
             self.stats.malformed += 1
             self.stats.malformed_by_key[key] += 1
@@ -189,6 +201,10 @@ class Recorder:
                 log.warning("malformed message on %s (%d bytes): %s", key, len(payload), exc)
             return
         kind = msg.KIND
+        if kind == wire.Kind.CMD and msg.telemetry:
+            # the telemetry first: it was encoded before the command that carries it
+            self.on_message(key.rpartition("/")[0] + "/telemetry", msg.telemetry, recv_ns, inside=wire.Kind.TELEMETRY)
+            msg = msgspec.structs.replace(msg, telemetry=b"")
         # numbered per publisher per key; `events` has several publishers, told apart by source
         publisher = f"{key}#{msg.source}" if kind == wire.Kind.EVENT else key
         ks = self.stats.keys.get(publisher)

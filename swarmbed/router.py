@@ -8,6 +8,7 @@ default deny, generated from the scenario:
     robot-K    subscribe robot/K/sense, radio/rx/K, clock
                publish   robot/K/cmd, radio/tx/K, robot/K/telemetry
                token     alive/robot/K
+    pack-J     the same for each robot of agent process J of a packed run (`pack` > 1)
     world      publish   robot/*/sense, clock, truth, events, barrier
                subscribe robot/*/cmd, radio/tick, control
                token     alive/world;     watches alive/**
@@ -126,13 +127,21 @@ def _grants(keys: Keys, scenario: Scenario) -> dict[str, dict[str, list[str]]]:
         },
     }
     for k in scenario.robot_ids:
-        grants[credentials.robot_user(k)] = {
-            "publish": [keys.cmd(k), keys.tx(k), keys.telemetry(k)],
-            "subscribe": [keys.sense(k), keys.rx(k), keys.clock],
-            "token": [keys.alive(f"robot/{k}")],
-            "watch": [],
-        }
+        grants[credentials.robot_user(k)] = _robot_grant(keys, [k])
+    if scenario.pack > 1:
+        # one user per agent process of a packed run: exactly its robots' keys, nobody else's
+        for j, robots in enumerate(scenario.packs()):
+            grants[credentials.pack_user(j)] = _robot_grant(keys, robots)
     return grants
+
+
+def _robot_grant(keys: Keys, robots) -> dict[str, list[str]]:
+    return {
+        "publish": [key for k in robots for key in (keys.cmd(k), keys.tx(k), keys.telemetry(k))],
+        "subscribe": [key for k in robots for key in (keys.sense(k), keys.rx(k))] + [keys.clock],
+        "token": [keys.alive(f"robot/{k}") for k in robots],
+        "watch": [],
+    }
 
 
 def _rules_of(user: str, grant: dict[str, list[str]]) -> list[dict[str, Any]]:

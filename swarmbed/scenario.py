@@ -173,10 +173,15 @@ class Scenario:
     faults: tuple[Fault, ...] = ()
     targets: tuple[Target, ...] = ()
     success: Success = field(default_factory=Success)
+    # robots per agent process (issue 13): 1, the default, is one OS process per robot; K > 1
+    # runs robots in id order K to a process, each its own brain (`packs()`, README "Packing")
+    pack: int = 1
 
     def __post_init__(self):
         if self.duration_s <= 0:
             raise ValueError(f"duration_s = {self.duration_s}: expected > 0")
+        if not isinstance(self.pack, int) or self.pack < 1:
+            raise ValueError(f"pack = {self.pack!r}: expected a whole number of robots per process, >= 1")
         ids = [r.id for r in self.robots]
         if len(set(ids)) != len(ids):
             raise ValueError(f"robot ids must be unique, got {ids}")
@@ -207,6 +212,11 @@ class Scenario:
     @property
     def robot_ids(self) -> tuple[int, ...]:
         return tuple(r.id for r in self.all_robots)
+
+    def packs(self) -> tuple[tuple[int, ...], ...]:
+        """The robots of each agent process, in id order, `pack` to a process (the last may hold fewer)."""
+        ids = self.robot_ids
+        return tuple(ids[i:i + self.pack] for i in range(0, len(ids), self.pack))
 
     def robot(self, k: int) -> RobotSpec:
         for r in self.all_robots:

@@ -147,6 +147,11 @@ class Cmd(_Msg):
     thrust_frac: float  # collective thrust, 1.0 = the nominal hover thrust
     flags: int  # CMD_*
     n_tx: int  # radio packets this robot sent while handling this tick
+    # this tick's Telemetry, already encoded (header and seq of robot/K/telemetry), or b"":
+    # one message out per control cycle instead of two (issue 13). The world never decodes
+    # it (bytes cost it a copy); the recorder logs it on robot/K/telemetry as if it had
+    # come there, so the log is the same.
+    telemetry: bytes = b""
 
 
 class Tx(_Msg):
@@ -306,6 +311,28 @@ def decode_any(data: bytes | bytearray | memoryview) -> tuple[_Msg, int]:
         return _DECODERS[kind].decode(memoryview(data)[HEADER_BYTES:]), seq
     except (msgspec.DecodeError, msgspec.ValidationError) as exc:
         raise WireError(f"bad {kind.name} body: {exc}") from None
+
+
+class _SenseHead(msgspec.Struct, array_like=True, gc=False):
+    robot_id: int
+    tick: int  # msgspec stops here: an array-like struct ignores the fields it does not name
+
+
+_SENSE_HEAD = msgspec.msgpack.Decoder(_SenseHead)
+
+
+def sense_head(data: bytes | bytearray | memoryview) -> tuple[int, int]:
+    """(robot_id, tick) of a Sense frame without decoding its detections (`swarmbed agent --floor`)."""
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise WireError(f"oversized message: {len(data)} bytes > {MAX_MESSAGE_BYTES}")
+    kind, _ = peek(data)
+    if kind != Kind.SENSE:
+        raise WireError(f"expected Sense, got {kind.name}")
+    try:
+        head = _SENSE_HEAD.decode(memoryview(data)[HEADER_BYTES:])
+    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+        raise WireError(f"bad SENSE body: {exc}") from None
+    return head.robot_id, head.tick
 
 
 def decode(data: bytes | bytearray | memoryview, expected: type[M]) -> M:
