@@ -272,7 +272,7 @@ def _fmt(v, width=9) -> str:
 
 def table(rows: list[dict]) -> str:
     head = ["N", "clock", "RTF", "on time", "p50 ms", "p99 ms", "µs/r-t", "agent µs", "world µs",
-            "RSS MB", "PSS MB", "msgs/s", "pkts/s", "inproc µs", "ratio", "load", "pack"]
+            "RSS MB", "PSS MB", "msgs/s", "pkts/s", "inproc µs", "ratio", "pack", "load"]
     floor = any(r.get("floor") for r in rows)
     if floor:
         head += ["floor RTF", "floor µs", "fl agent", "real/floor"]
@@ -284,7 +284,7 @@ def table(rows: list[dict]) -> str:
             r["latency_p99_ms"], per["total"], per["agents"], per["world"], r["rss_mb_per_agent_mean"],
             r.get("pss_mb_per_agent_mean"),
             r["router_msgs_per_s"], r["radio_packets_per_s"], r.get("inprocess_us_per_robot_tick"),
-            r.get("distributed_over_inprocess"), max(r["load_avg"]) if r.get("load_avg") else None, r.get("pack", 1),
+            r.get("distributed_over_inprocess"), r.get("pack", 1), max(r["load_avg"]) if r.get("load_avg") else None,
         ]
         if floor:
             f = r.get("floor") or {}
