@@ -15,9 +15,9 @@ and its K commands leave in one batch.
 
 Faults act on one robot, not on the process (the launcher writes them to `--control-fd`,
 one `ACTION K` per line): `kill K` ends robot K's brain, its subscriptions and its token
-(the world sees the robot lost); `freeze K` stops stepping it, token kept (the world's
-watchdog or the firmware's failsafe sees a silent robot); `thaw K` steps it again from its
-newest frame; `restart K` gives it a fresh brain and a new token (a new process, to the
+(the world sees the robot lost); `freeze K` stops stepping it, its token kept and its
+newest frame held (the world's watchdog or the firmware's failsafe sees a silent robot);
+`thaw K` answers that frame and goes on; `restart K` gives it a fresh brain and a new token (a new process, to the
 world).
 """
 
@@ -142,16 +142,17 @@ class PackProcess:
         try:
             while True:
                 with self.cond:
-                    self.cond.wait_for(lambda: self.frames or self.closed)
+                    self.cond.wait_for(lambda: self._due() or self.closed)
                     if self.closed:
                         return
-                    frames, self.frames = self.frames, {}
+                    due = self._due()
+                    frames = {k: self.frames.pop(k) for k in due}  # a frozen robot's newest frame waits
                     robots = dict(self.robots)
                 self.last_frame_s = time.monotonic()
                 for k in sorted(frames):
                     r = robots.get(k)
-                    if r is None or r.frozen:
-                        continue  # killed or frozen: its frames go unanswered
+                    if r is None:
+                        continue  # killed: its frames go unanswered
                     try:
                         r.cycle(frames[k])
                     except wire.WireError as exc:
@@ -163,6 +164,10 @@ class PackProcess:
             self.failed = True
             if self._on_failure is not None:
                 self._on_failure()
+
+    def _due(self) -> list[int]:
+        """(lock held) robots with a frame in that are not frozen: what one wake-up steps."""
+        return [k for k in self.frames if k in self.robots and not self.robots[k].frozen]
 
     # -- faults on one robot --------------------------------------------------------------
 
@@ -177,7 +182,10 @@ class PackProcess:
                 del self.robots[k]
                 self.frames.pop(k, None)
             elif action in ("freeze", "thaw") and r is not None:
+                # frozen, it keeps its newest frame and answers it when thawed, as a stopped
+                # process answers what waited in its socket (a short freeze goes unnoticed)
                 r.frozen = action == "freeze"
+                self.cond.notify_all()
                 return
             elif action == "restart" and r is None:
                 pass
@@ -189,6 +197,7 @@ class PackProcess:
         else:
             fresh = PackedRobot(self, k)
             with self.cond:
+                self.frames.pop(k, None)  # a frame of the killed brain's, filed as it went: not the new one's
                 self.robots[k] = fresh
             log.warning("robot %d restarted with a fresh brain", k)
 

@@ -13,8 +13,8 @@ from swarmbed import bus, wire
 from swarmbed.mcap_read import read_run
 from swarmbed.wire import Keys
 
-from .conftest import make_run_dir
-from .test_faults import PROCESS, S, at, events, run_scenario
+from conftest import RouterProcess, free_port, make_run_dir
+from test_faults import PROCESS, S, at, events, run_scenario
 
 PACK_ROBOTS = """
 name = "pack_acl"
@@ -32,13 +32,12 @@ explorers = 4
 @pytest.fixture
 def packed_dir(tmp_path):
     path = tmp_path / "sc.toml"
-    path.write_text(PACK_ROBOTS + "pack = 2\n")  # packs (0, 1), (2, 3), (4,)
+    path.write_text("pack = 2\n" + PACK_ROBOTS)  # packs (0, 1), (2, 3), (4,)
     return make_run_dir(tmp_path / "run", str(path))
 
 
 @pytest.fixture
-def packed_router(packed_dir, request):
-    from .conftest import RouterProcess, free_port
+def packed_router(packed_dir):
 
     r = RouterProcess(packed_dir, free_port(), [], None, [])
     yield r.endpoint, packed_dir
@@ -56,7 +55,9 @@ def test_a_packs_user_hears_and_speaks_for_its_robots_only(packed_router, inbox_
     world, pack, recorder = session("world"), session("pack-1"), session("recorder")
     try:
         heard, at_world = inbox_factory(), inbox_factory()
-        _subs = [bus.subscribe(pack, keys.all, heard), bus.subscribe(world, keys.cmd("*"), at_world)]
+        # it asks for everything, and for another pack's robots by name: it gets its own robots' keys only
+        asks = [keys.all, keys.sense("*")] + [keys.sense(k) for k in range(5)] + [keys.rx(k) for k in range(5)]
+        _subs = [bus.subscribe(pack, k, heard) for k in asks] + [bus.subscribe(world, keys.cmd("*"), at_world)]
         for k in (2, 3):  # its own two robots' frames come through
             assert warm_up(lambda k=k: world.put(keys.sense(k), b"s"), heard, keys.sense(k))
         assert warm_up(lambda: pack.put(keys.cmd(2), b"own"), at_world, keys.cmd(2))
@@ -70,7 +71,8 @@ def test_a_packs_user_hears_and_speaks_for_its_robots_only(packed_router, inbox_
         pack.put(keys.cmd(3), b"marker")
         assert heard.wait_for(lambda ib: b"marker" in ib.payloads(keys.sense(3)))
         assert at_world.wait_for(lambda ib: b"marker" in ib.payloads(keys.cmd(3)))
-        assert [k for k, p in heard.samples if p == b"forbidden"] == []
+        # (its own puts reach its own `**` subscriber inside its session, never through the router)
+        assert [k for k, p in heard.samples if p == b"forbidden" and not k.endswith("/cmd")] == []
         assert [k for k, p in at_world.samples if p == b"forbidden"] == []
         # its robots' liveliness tokens, not another's
         seen = inbox_factory()
@@ -92,7 +94,7 @@ def test_a_packs_user_hears_and_speaks_for_its_robots_only(packed_router, inbox_
 @pytest.fixture(scope="module")
 def packed_and_not(tmp_path_factory):
     base = tmp_path_factory.mktemp("pack")
-    packed, _ = run_scenario(PROCESS + "\npack = 3\n", base / "packed")  # (0,1,2) (3,4,5) (6)
+    packed, _ = run_scenario("pack = 3\n" + PROCESS, base / "packed")  # (0,1,2) (3,4,5) (6)
     alone, _ = run_scenario(PROCESS, base / "alone")
     return base, packed, alone
 
