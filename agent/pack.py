@@ -23,11 +23,11 @@ world).
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import os
 import threading
 import time
-from typing import TYPE_CHECKING
 
 from swarmbed import bus, wire
 from swarmbed.outbox import Outbox
@@ -35,9 +35,6 @@ from swarmbed.scenario import Scenario, agent_view
 
 from .brain import Brain
 from .process import RX_WAIT_S, WORLD_SILENT_S, send_decision
-
-if TYPE_CHECKING:
-    import asyncio
 
 log = logging.getLogger("swarmbed.agent")
 
@@ -205,8 +202,6 @@ class PackProcess:
             log.warning("robot %d restarted with a fresh brain", k)
 
     def _read_faults(self, buf: list[bytes]) -> None:
-        import asyncio
-
         try:
             chunk = os.read(self.control_fd, 4096)
         except BlockingIOError:
@@ -227,8 +222,6 @@ class PackProcess:
     # -- the event loop: life and failsafe -----------------------------------------------
 
     async def run(self, stop: asyncio.Event) -> None:
-        import asyncio  # here, not at the top: `run()` keeps ssl out of the agent's process first
-
         loop = asyncio.get_running_loop()
         self._on_failure = lambda: loop.call_soon_threadsafe(stop.set)
         if self.control_fd is not None:

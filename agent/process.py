@@ -21,13 +21,11 @@ does. Nothing here imports the world, the radio or another robot.
 
 from __future__ import annotations
 
+import asyncio
 import logging
-import os
 import signal
-import sys
 import threading
 import time
-from typing import TYPE_CHECKING
 
 from swarmbed import bus, credentials, wire
 from swarmbed.cli import add_process_arguments
@@ -35,9 +33,6 @@ from swarmbed.outbox import Outbox
 from swarmbed.scenario import AgentView, agent_view, load
 
 from .brain import Brain
-
-if TYPE_CHECKING:
-    import asyncio
 
 log = logging.getLogger("swarmbed.agent")
 
@@ -179,8 +174,6 @@ class AgentProcess:
     # -- the event loop: life and failsafe -----------------------------------------------
 
     async def run(self, stop: asyncio.Event) -> None:
-        import asyncio  # here, not at the top: `run()` keeps ssl out of the agent's process first
-
         loop = asyncio.get_running_loop()
         self._on_failure = lambda: loop.call_soon_threadsafe(stop.set)
         self.start()
@@ -205,7 +198,6 @@ class AgentProcess:
 
 
 async def _main(args) -> int:
-    import asyncio
     scenario = load(args.scenario)
     view = agent_view(scenario, args.id) if args.ids is None else None
     bus.one_runtime_thread()
@@ -230,14 +222,6 @@ async def _main(args) -> int:
 
 
 def run(args) -> int:
-    # Memory (issue 13: an agent's PSS <= 25 MB, and N agents add up to N x PSS): asyncio
-    # imports ssl only to offer it, 0.7 MB an agent that never opens a TLS socket in Python
-    # (Zenoh does any TLS in Rust). Only in the agent's own process: `import ssl` now fails,
-    # and asyncio takes that as "no ssl".
-    if "ssl" not in sys.modules and not os.environ.get("SWARMBED_AGENT_SSL"):
-        sys.modules["ssl"] = None
     who = f"robot-{args.id}" if args.ids is None else f"pack-{','.join(map(str, args.ids))}"
     logging.basicConfig(level=logging.WARNING, format=f"%(asctime)s {who} %(levelname)s %(message)s")
-    import asyncio
-
     return asyncio.run(_main(args))

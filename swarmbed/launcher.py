@@ -227,18 +227,13 @@ class LocalRun:
         if name.startswith("pack-"):
             r, child.control_fd = os.pipe()
             argv, pass_fds = argv + ["--control-fd", str(r)], (r,)
-        env = self.env
-        if name.startswith(("robot-", "pack-")):
-            # numpy's OpenBLAS starts a thread per core with its buffers; a brain multiplies
-            # 3-vectors (issue 13: an agent's memory)
-            env = {"OPENBLAS_NUM_THREADS": "1", **self.env}
         child.popen = subprocess.Popen(
             argv,
             pass_fds=pass_fds,
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE if name == "router" else logf,
             stderr=logf,
-            env=env,
+            env=self.env,
             start_new_session=True,  # Ctrl-C reaches the launcher only; it stops the children in order
             preexec_fn=_die_with_parent,
         )
