@@ -8,13 +8,12 @@ import json
 
 import numpy as np
 import pytest
-
-from swarmbed import bus, wire
-from swarmbed.mcap_read import read_run
-from swarmbed.wire import Keys
-
 from conftest import RouterProcess, free_port, make_run_dir
 from test_faults import PROCESS, S, at, events, run_scenario
+
+from swarmbed import bus
+from swarmbed.mcap_read import read_run
+from swarmbed.wire import Keys
 
 PACK_ROBOTS = """
 name = "pack_acl"
