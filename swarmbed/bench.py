@@ -359,6 +359,7 @@ def run(args) -> int:
         row["inprocess_by_component_us"] = base["by_component_us"]
         total = row["cpu_us_per_robot_tick"]["total"]
         row["distributed_over_inprocess"] = total / base["us_per_robot_tick"] if base["us_per_robot_tick"] else None
+        row["floor"] = row["real_over_floor"] = None  # without --floor: every field, as None
         if args.floor:
             print(f"bench: {n} robots, {args.clock}, {args.duration:g} s, the floor (no brains) ...", file=sys.stderr, flush=True)
             f = bench_size(scenario, n, args.clock, args.duration, keep, pack=args.pack, floor=True)
