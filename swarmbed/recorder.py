@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
+import msgspec
 import numpy as np
 from mcap import records
 from mcap.data_stream import RecordBuilder
@@ -148,6 +149,7 @@ class RecorderStats:
     dropped_by_robot: dict[int, Counter] = field(default_factory=dict)
     bad_tick_by_key: Counter = field(default_factory=Counter)
     robot_keys: dict[str, int] = field(default_factory=dict)  # the robot-written keys seen -> robot
+    bus_messages: int = 0  # as they came over Zenoh (a command with its telemetry inside is one)
     chunks: int = 0
     bytes_written: int = 0
     last_tick: int = -1
@@ -193,6 +195,7 @@ class RecorderStats:
         return {
             "messages": dict(sorted(self.messages.items())),
             "messages_total": sum(self.messages.values()),
+            "bus_messages_total": self.bus_messages,
             "views": dict(sorted(self.views.items())),
             "keys": len(self.keys),
             "gaps_total": self.gaps_total,
@@ -275,13 +278,18 @@ class Recorder:
 
     # -- the hot path ------------------------------------------------------------------
 
-    def on_message(self, key: str, payload: bytes, recv_ns: int) -> None:
+    def on_message(self, key: str, payload: bytes, recv_ns: int, *, inside: wire.Kind | None = None) -> None:
         """Record one message received at `recv_ns` (wall clock, ns since the epoch).
 
         Never raises: whatever a publisher sends, the message is written, or counted as
-        dropped with its reason (and its robot, on a robot's key), and the next one is too."""
+        dropped with its reason (and its robot, on a robot's key), and the next one is too.
+        A command that carries its robot's telemetry (`Cmd.telemetry`) is logged as two
+        messages, the telemetry on robot/K/telemetry as if it had come there by itself
+        (`inside`: the kind it must be), so the log reads the same either way."""
+        if inside is None:
+            self.stats.bus_messages += 1
         try:
-            self._on_message(key, payload, recv_ns)
+            self._on_message(key, payload, recv_ns, inside)
         except Exception as exc:  # a bug or a value nothing foresaw: one message lost, counted, not the log
             robot = self.stats.robot_keys.get(key)
             self.stats.drop("error", robot)
@@ -289,7 +297,7 @@ class Recorder:
                 log.warning("could not record a message on %s (%d bytes): %s: %s", key, len(payload),
                             type(exc).__name__, exc)
 
-    def _on_message(self, key: str, payload: bytes, recv_ns: int) -> None:
+    def _on_message(self, key: str, payload: bytes, recv_ns: int, inside: wire.Kind | None) -> None:
         stats = self.stats
         try:
             topic = ms.topic_of(key, self.keys)
@@ -313,6 +321,8 @@ class Recorder:
                 return
         try:
             msg, seq = wire.decode_any(payload)
+            if inside is not None and msg.KIND != inside:
+                raise wire.WireError(f"a {msg.KIND.name} inside a command, expected {inside.name}")
         except wire.WireError as exc:
             stats.malformed += 1
             stats.malformed_by_key[key] += 1
@@ -327,6 +337,10 @@ class Recorder:
             # robots that are not there: the key says what may be on it
             stats.drop("wrong_kind", robot)
             return
+        if kind == wire.Kind.CMD and msg.telemetry:
+            # the telemetry first: it was encoded before the command that carries it
+            self.on_message(key.rpartition("/")[0] + "/telemetry", msg.telemetry, recv_ns, inside=wire.Kind.TELEMETRY)
+            msg = msgspec.structs.replace(msg, telemetry=b"")
         tick = getattr(msg, "tick", None)
         if tick is not None and not -1 <= tick <= self._tick_max:
             # a tick beyond the run (10**12 once overflowed the publish time and poisoned every
