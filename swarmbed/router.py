@@ -220,18 +220,19 @@ def tx_size_limit_bytes(max_payload_bytes: int) -> int:
     return len(wire.encode(widest, seq=2**32 - 1)) + LPF_SLACK_BYTES
 
 
-def cmd_size_limit_bytes() -> int:
-    """Largest encoded Cmd (widest ids, ticks, counts), plus slack."""
-    big = 2**64 - 1
-    widest = wire.Cmd(robot_id=big, tick=big, pitch_rad=1e300, roll_rad=1e300, yaw_rad=1e300, thrust_frac=1e300,
-                      flags=big, n_tx=big)
-    return len(wire.encode(widest, seq=2**32 - 1)) + LPF_SLACK_BYTES
-
-
 # Telemetry is for the log only (no robot reads it); the paper's controller's is under 1 kB of
 # JSON. 30 incompressible ~0.93 MB telemetry messages once cut the log: one robot's own key
 # must not carry more than a user's controller plausibly reports.
 TELEMETRY_LIMIT_BYTES = 16 << 10
+
+
+def cmd_size_limit_bytes() -> int:
+    """Largest encoded Cmd (widest ids, ticks, counts) with the largest telemetry it may carry
+    inside (`Cmd.telemetry`, `TELEMETRY_LIMIT_BYTES`), plus slack."""
+    big = 2**64 - 1
+    widest = wire.Cmd(robot_id=big, tick=big, pitch_rad=1e300, roll_rad=1e300, yaw_rad=1e300, thrust_frac=1e300,
+                      flags=big, n_tx=big, telemetry=bytes(TELEMETRY_LIMIT_BYTES))
+    return len(wire.encode(widest, seq=2**32 - 1)) + LPF_SLACK_BYTES
 
 # Zenoh's downsampling interceptor does not fit a robot's keys, and swarmbed does not use it:
 # it drops any put closer than 1/freq to the last one passed on its key, and Zenoh batches a
