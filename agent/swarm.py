@@ -468,9 +468,13 @@ class ExplorerNavigation:
             self.beacons.hear(packet, now)
         self.beacons.forget_silent(now)
         self.beacons.drain_departed()
-        for d in sense.detections:
-            self._ranges[d.emitter_id] = (d.range_m * math.cos(d.elevation_rad), now)
-            x, y, _ = detection_xyz(d)
+        # Only beacons' ranges and places are ever read (the gradients, a free spot, a taken
+        # one): a crowd of explorers around it costs nothing but this membership test.
+        known = self.beacons.by_id
+        for d in [d for d in sense.detections if d.emitter_id in known]:
+            horizontal_m = d.range_m * math.cos(d.elevation_rad)
+            self._ranges[d.emitter_id] = (horizontal_m, now)
+            x, y = sectors.polar_to_xy(horizontal_m, d.bearing_rad)
             self._where[d.emitter_id] = (x, y, now)
 
         def distance(k: int) -> float:

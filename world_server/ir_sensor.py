@@ -18,6 +18,20 @@ range and in line of sight its range, bearing and elevation at 50 Hz. Here, per 
 
 Every random draw comes from the generator passed in, a fixed number per pair, so the
 same world state and generator give the same detections.
+
+The channel is shared (`emitting_now`). The paper's sensor emits a 1.5 ms pulse per
+robot, in turn, synchronised over the radio, and gives its estimates at 50 Hz (Sect. II):
+a 20 ms cycle has floor(20 / 1.5) = 13 slots, so at most 13 robots within range of each
+other can emit in one cycle. Here a robot with m robots that emit within IR range of it
+(itself included) emits once every ceil(m / 13) cycles, in the cycle its index gives
+(index mod period), so the robots of a crowd take the cycles in turn and about 13 of them
+emit in each. A receiver sees only the robots that emitted: in a crowd of 130 each robot
+sees each neighbour every tenth cycle, at 5 Hz. Up to 13 robots nothing changes (the
+paper's three-robot experiment: everyone sees everyone every cycle). The schedule is
+negotiated over the radio, which passes walls, so the robots behind a wall count too. It
+draws no random numbers. This is a model of the schedule's effect, not of its protocol:
+who exactly wins which slot (and the collisions of a crowd whose members count their
+neighbourhoods differently) is not modelled.
 """
 
 from __future__ import annotations
@@ -41,6 +55,24 @@ def pairs_within(xy_m: np.ndarray, radius_m: float) -> np.ndarray:
     if len(pairs) == 0:
         return pairs.reshape(0, 2)
     return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]  # the tree's order is not part of its contract
+
+
+def emitting_now(emitting: np.ndarray, pairs: np.ndarray, tick: int, p: IrSensor) -> np.ndarray:
+    """(N,) bool: the robots that emit their pulse in cycle `tick` (the module's docstring).
+
+    emitting (N,) bool: robots whose sensor works at all; pairs (P, 2): every pair of robots
+    within IR range of each other (any order, each pair once). A robot's crowd is itself
+    and the emitting robots paired with it.
+    """
+    emitting = np.asarray(emitting, dtype=bool)
+    n = len(emitting)
+    slots = p.slots_per_cycle
+    if not p.shared_channel or n <= slots:
+        return emitting  # no crowd can exceed the slots: the common case, at no cost
+    both = pairs[emitting[pairs[:, 0]] & emitting[pairs[:, 1]]]
+    crowd = 1 + np.bincount(both.ravel(), minlength=n)
+    period = -(-crowd // slots)  # ceil
+    return emitting & (tick % period == np.arange(n) % period)
 
 
 def relative(xyz_obs_m, yaw_obs_rad, xyz_emit_m):
@@ -97,6 +129,10 @@ def detect(
     if pairs is None:
         pairs = pairs_within(xyz[:, :2], p.range_m)
     i, j = pairs[:, 0], pairs[:, 1]
+    # only pairs where one sees the other: with a shared channel most of a crowd is silent
+    wanted = (observing[i] & emitting[j]) | (observing[j] & emitting[i])
+    if not wanted.all():
+        i, j = i[wanted], j[wanted]
     d = xyz[j] - xyz[i]
     horiz = np.hypot(d[:, 0], d[:, 1])
     r3 = np.hypot(horiz, d[:, 2])

@@ -86,10 +86,25 @@ class IrSensor:
     elevation_sd_rad: float = 0.03  # chosen
     overhead_cone_rad: float = 0.35  # within this of the vertical the bearing is unreliable (paper, Sect. III-A.3)
     overhead_dropout_p: float = 0.7  # ...and the detection is missing with this probability (chosen)
+    # The channel (ir_sensor.emitting_now): each robot emits a pulse of pulse_ms in its own
+    # slot of the cycle_ms control cycle, so one cycle has floor(cycle_ms / pulse_ms) slots.
+    pulse_ms: float = 1.5  # paper Sect. II: "a short pulse (1.5 ms) of infrared", radio-synchronised
+    cycle_ms: float = 20.0  # paper Sect. II: estimates at 50 Hz, one pulse per robot per cycle at most
+    shared_channel: bool = True  # False: every robot emits every cycle, whatever the crowd (the model off)
 
     def __post_init__(self):
         if not 0.0 <= self.overhead_dropout_p <= 1.0:
             raise ValueError(f"ir.overhead_dropout_p = {self.overhead_dropout_p}: expected 0..1")
+        if not 0.0 < self.pulse_ms <= self.cycle_ms:
+            raise ValueError(
+                f"ir.pulse_ms = {self.pulse_ms}, ir.cycle_ms = {self.cycle_ms}: expected 0 < pulse_ms <= cycle_ms"
+                " (at least one slot per cycle)"
+            )
+
+    @property
+    def slots_per_cycle(self) -> int:
+        """How many robots within range of each other can emit in one cycle (13 for the paper's sensor)."""
+        return int(math.floor(self.cycle_ms / self.pulse_ms + 1e-9))
 
 
 @dataclass(frozen=True)

@@ -64,15 +64,42 @@ def true_ranges(
             cos_wa, sin_wa = np.cos(wa), np.sin(wa)
             c = bodies_xy_m[tgt] - xy_m[src]  # (Q, 2) centre of the candidate, from the observer
             cc = (c * c).sum(axis=1)
-            q, k = _rays_that_may_hit(c, cc, yaw_rad[src], rays_k, body_radius_m)
-            cw, sw = cos_wa[r_obs[q], k], sin_wa[r_obs[q], k]
-            proj = c[q, 0] * cw + c[q, 1] * sw
-            disc = body_radius_m * body_radius_m - (cc[q] - proj * proj)
-            half = np.sqrt(np.maximum(disc, 0.0))
-            hit = (disc >= 0.0) & (proj + half >= 0.0)
-            t = np.where(hit, np.maximum(proj - half, 0.0), np.inf)  # an observer inside a body sees it at 0
-            np.minimum.at(d, (r_obs[q], k), t)
+            # Nearest bodies first: in a crowd they stop every ray, and a farther body can
+            # then be skipped, exactly (below).
+            near = cc <= (body_radius_m + _NEAR_FIRST_M) ** 2
+            for part in (np.flatnonzero(near), np.flatnonzero(~near)):
+                _hit_bodies(d, r_obs[part], c[part], cc[part], yaw_rad[src[part]], cos_wa, sin_wa, body_radius_m)
     return d
+
+
+# Bodies whose centre lies within this of the body radius are cast against first; in a
+# crowd (explorers 0.6-0.7 m apart on the floor) they bound every ray well under it.
+_NEAR_FIRST_M = 0.75
+
+
+def _hit_bodies(d, r_obs, c, cc, yaw_rad, cos_wa, sin_wa, radius_m) -> None:
+    """Lower d (M, K) in place to the first hit of each ray on the bodies at c (Q, 2) from observer row r_obs.
+
+    A body can be hit no nearer than |c| − r along any ray, so a (body, ray) whose current
+    range is already at most that is skipped: the minimum is the one testing all of them gives.
+    """
+    if len(r_obs) == 0:
+        return
+    nearest = np.sqrt(cc) - radius_m  # no ray meets this body nearer than this (negative: inside it)
+    keep = nearest < d.max(axis=1)[r_obs]
+    if not keep.all():
+        r_obs, c, cc, yaw_rad, nearest = r_obs[keep], c[keep], cc[keep], yaw_rad[keep], nearest[keep]
+    q, k = _rays_that_may_hit(c, cc, yaw_rad, d.shape[1], radius_m)
+    rq = r_obs[q]
+    keep = nearest[q] < d[rq, k]
+    q, k, rq = q[keep], k[keep], rq[keep]
+    cw, sw = cos_wa[rq, k], sin_wa[rq, k]
+    proj = c[q, 0] * cw + c[q, 1] * sw
+    disc = radius_m * radius_m - (cc[q] - proj * proj)
+    half = np.sqrt(np.maximum(disc, 0.0))
+    hit = (disc >= 0.0) & (proj + half >= 0.0)
+    t = np.where(hit, np.maximum(proj - half, 0.0), np.inf)  # an observer inside a body sees it at 0
+    np.minimum.at(d, (rq, k), t)
 
 
 # Rays are tested against a body only if they point within its angular half-width (plus

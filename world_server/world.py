@@ -66,6 +66,17 @@ LANDED, FLYING, PERCHED, CRASHED, DEAD = (
 )
 
 
+def _neighbours_of(xy_m: np.ndarray, observers: np.ndarray, radius_m: float) -> np.ndarray:
+    """(Q, 2) (observer, robot) index pairs within radius_m horizontally, for a few observers."""
+    if len(observers) == 0 or len(xy_m) < 2:
+        return np.zeros((0, 2), dtype=np.intp)
+    d2 = ((xy_m[None, :, :] - xy_m[observers, None, :]) ** 2).sum(axis=2)  # (M, N): M is a few beacons
+    row, j = np.nonzero(d2 <= radius_m * radius_m)
+    o = observers[row]
+    keep = o != j
+    return np.column_stack([o[keep], j[keep]]).astype(np.intp, copy=False)
+
+
 class World:
     def __init__(self, scenario: Scenario):
         check_no_tunnelling(scenario.world)
@@ -378,26 +389,29 @@ class World:
         alive = st != DEAD
         xyz = np.column_stack([s.xy_m, s.z_m])
 
-        # one neighbour search serves the IR sensor, proximity and the scanner
+        # one neighbour search serves the IR sensor and proximity; the few scanners search their own
         radius = p.airframe.radius_m
         reach = max(p.ir.range_m, p.proximity.max_range_m + radius)
-        if self.has_scanner.any():
-            reach = max(reach, p.scanner.max_range_m + radius)
         pairs = ir_sensor.pairs_within(s.xy_m, reach)
         dxy = s.xy_m[pairs[:, 1]] - s.xy_m[pairs[:, 0]]
         near_m = np.hypot(dxy[:, 0], dxy[:, 1])
-        frame = ir_sensor.detect(
-            xyz, s.yaw_rad, alive & (st != CRASHED), alive & ~self.ir_off, self.walls, p.ir, rng,
-            pairs[near_m <= p.ir.range_m],
-        )
+        ir_pairs = pairs[near_m <= p.ir.range_m]
+        emitting = ir_sensor.emitting_now(alive & (st != CRASHED), ir_pairs, self.tick, p.ir)
+        frame = ir_sensor.detect(xyz, s.yaw_rad, emitting, alive & ~self.ir_off, self.walls, p.ir, rng, ir_pairs)
         if self.ir_bad.any():
             frame = ir_sensor.corrupt(frame, self.ir_bad, p.ir, rng)
 
         prox_obs = np.flatnonzero(alive & ~self.prox_off)
-        prox = self._ranges(prox_obs, p.proximity.directions, p.proximity.max_range_m, radius, pairs, near_m)
+        prox_pairs = pairs[near_m <= p.proximity.max_range_m + radius]
+        prox = self._ranges(prox_obs, p.proximity.directions, p.proximity.max_range_m, radius,
+                            np.concatenate([prox_pairs, prox_pairs[:, ::-1]]))
         prox = proximity.add_noise(prox, p.proximity.max_range_m, p.proximity.sd_m, p.proximity.sd_frac, rng)
-        scan_obs = np.flatnonzero(alive & ~self.prox_off & self.has_scanner)
-        scan = self._ranges(scan_obs, p.scanner.rays, p.scanner.max_range_m, radius, pairs, near_m)
+        # The scanner is the beacons' instrument (Sect. III-B): it scans while its robot hangs
+        # on the ceiling, and on the base; the only robots whose brain labels its readings.
+        scanning = alive & ~self.prox_off & self.has_scanner & ((st == PERCHED) | self._base)
+        scan_obs = np.flatnonzero(scanning)
+        scan = self._ranges(scan_obs, p.scanner.rays, p.scanner.max_range_m, radius,
+                            _neighbours_of(s.xy_m, scan_obs, p.scanner.max_range_m + radius))
         scan = proximity.add_noise(scan, p.scanner.max_range_m, p.scanner.sd_m, 0.0, rng)
         if self.prox_bad.any():
             bad = self.prox_bad[prox_obs]
@@ -487,20 +501,18 @@ class World:
         return out
 
     def _ranges(
-        self, observers: np.ndarray, rays: int, max_range_m: float, radius_m: float, pairs: np.ndarray, near_m: np.ndarray
+        self, observers: np.ndarray, rays: int, max_range_m: float, radius_m: float, directed: np.ndarray
     ) -> np.ndarray:
         """True ray ranges of `observers` to walls and to the bodies of robots in their altitude band.
 
-        pairs (P, 2) i < j and their horizontal distances near_m: a superset of the bodies in reach.
+        directed (Q, 2): (observer, robot) index pairs, a superset of the bodies in reach.
         """
         s = self.s
         if len(observers) == 0:
             return np.zeros((0, rays))
-        pairs = pairs[near_m <= max_range_m + radius_m]
-        pairs = pairs[np.abs(s.z_m[pairs[:, 0]] - s.z_m[pairs[:, 1]]) < self.height_m]
-        both = np.concatenate([pairs, pairs[:, ::-1]])
+        directed = directed[np.abs(s.z_m[directed[:, 0]] - s.z_m[directed[:, 1]]) < self.height_m]
         return proximity.true_ranges(
-            s.xy_m, s.yaw_rad, rays, max_range_m, self.walls, observers, s.xy_m, both, radius_m
+            s.xy_m, s.yaw_rad, rays, max_range_m, self.walls, observers, s.xy_m, directed, radius_m
         )
 
     # -- truth -------------------------------------------------------------------------

@@ -181,3 +181,77 @@ def test_vectorised_detection_matches_a_slow_reference(seed):
     assert [g[:2] for g in got] == [r[:2] for r in ref]
     for g, r in zip(got, ref, strict=True):
         assert g[2:] == pytest.approx(r[2:], abs=1e-9)
+
+
+# -- the shared channel: 1.5 ms pulses in a 20 ms cycle, 13 slots (ir_sensor.emitting_now) --
+
+
+def all_pairs_within(xy, range_m):
+    return ir_sensor.pairs_within(np.asarray(xy, dtype=float), range_m)
+
+
+def test_the_paper_sensor_has_thirteen_slots_per_cycle():
+    assert IrSensor().slots_per_cycle == 13  # floor(20 ms / 1.5 ms)
+    assert IrSensor(pulse_ms=2.0).slots_per_cycle == 10
+    assert IrSensor(pulse_ms=20.0).slots_per_cycle == 1
+    with pytest.raises(ValueError, match="pulse_ms"):
+        IrSensor(pulse_ms=25.0)
+
+
+def test_a_line_of_fourteen_shares_the_channel_only_where_fourteen_are_in_range():
+    # 14 robots 1 m apart, 7 m range: robot k has min(k, 7) + min(13 - k, 7) + 1 robots in
+    # range (itself included): 8 at the ends, 13 for robot 5 and 8, 14 for robots 6 and 7 only.
+    # 14 > 13 slots: robots 6 and 7 emit every other cycle, 6 at even ticks (6 mod 2 = 0), 7 at odd.
+    xy = [(float(k), 0.0) for k in range(14)]
+    pairs = all_pairs_within(xy, 7.0)
+    on = np.ones(14, dtype=bool)
+    for tick in range(4):
+        now = ir_sensor.emitting_now(on, pairs, tick, IrSensor())
+        expected = [k not in (6, 7) or k % 2 == tick % 2 for k in range(14)]
+        assert now.tolist() == expected, tick
+
+
+def test_a_crowd_of_twenty_seven_takes_three_cycles_nine_at_a_time():
+    xy = [(0.3 * (k % 9), 0.3 * (k // 9)) for k in range(27)]  # all within 7 m of each other
+    pairs = all_pairs_within(xy, 7.0)
+    on = np.ones(27, dtype=bool)
+    seen = np.zeros(27, dtype=int)
+    for tick in range(3):
+        now = ir_sensor.emitting_now(on, pairs, tick, IrSensor())
+        assert now.sum() == 9  # ceil(27 / 13) = 3 cycles: robot i in cycle i mod 3
+        assert np.flatnonzero(now).tolist() == list(range(tick, 27, 3))
+        seen += now
+    assert (seen == 1).all()  # each exactly once in three cycles
+
+
+def test_silent_robots_take_no_slot_and_the_model_can_be_off():
+    xy = [(0.3 * k, 0.0) for k in range(14)]
+    pairs = all_pairs_within(xy, 7.0)
+    on = np.ones(14, dtype=bool)
+    on[3] = False  # dead or crashed: 13 left in range, one slot each
+    assert ir_sensor.emitting_now(on, pairs, 1, IrSensor()).tolist() == on.tolist()
+    on[3] = True
+    assert ir_sensor.emitting_now(on, pairs, 1, IrSensor()).sum() == 7  # 14: every other cycle, odd indices
+    assert ir_sensor.emitting_now(on, pairs, 1, IrSensor(shared_channel=False)).all()
+
+
+def test_in_a_crowd_each_robot_sees_each_neighbour_every_other_cycle():
+    robots = [RobotSpec(id=k, x_m=0.5 * (k % 5), y_m=0.5 * (k // 5)) for k in range(20)]
+    w = world(robots, ir=IrSensor(**{**QUIET_IR.__dict__, "overhead_dropout_p": 0.0}))
+    counts = np.zeros((20, 20), dtype=int)
+    for _ in range(4):
+        for k, s in w.sense_all().items():
+            for d in s.detections:
+                counts[k, d.emitter_id] += 1
+        w.step()
+    off_diagonal = ~np.eye(20, dtype=bool)
+    assert (counts[off_diagonal] == 2).all()  # 20 in range > 13 slots: seen in 2 cycles of 4
+
+
+def test_three_robots_see_each_other_every_cycle():
+    # the paper's experiment: far fewer robots than slots, the channel changes nothing
+    robots = [RobotSpec(id=0), RobotSpec(id=1, x_m=3.0), RobotSpec(id=2, x_m=6.0, state="perched")]
+    w = world(robots, ir=IrSensor(**{**QUIET_IR.__dict__, "overhead_dropout_p": 0.0}))
+    for _ in range(3):
+        assert all(len(s.detections) == 2 for s in w.sense_all().values())
+        w.step()

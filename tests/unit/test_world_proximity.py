@@ -75,7 +75,7 @@ def test_ray_grazing_a_body():
 
 
 def test_scanner_only_on_robots_that_carry_it():
-    w = world([RobotSpec(id=0, x_m=1.0, y_m=0.5, scanner=True), RobotSpec(id=1, x_m=5.0, y_m=-1.0)])
+    w = world([RobotSpec(id=0, role="base", x_m=1.0, y_m=0.5, scanner=True), RobotSpec(id=1, x_m=5.0, y_m=-1.0)])
     s0, s1 = w.sense(0), w.sense(1)
     assert len(s0.scanner_m) == 32 and s1.scanner_m == []
     assert s0.scanner_m[0] == pytest.approx(5.0)  # 8 m range: the far wall
@@ -83,7 +83,21 @@ def test_scanner_only_on_robots_that_carry_it():
     assert s0.scanner_m[24] == pytest.approx(1.5)
 
 
-def test_noise_is_applied_and_clipped():
+def test_the_scanner_scans_on_the_ceiling_and_on_the_base_only():
+    # the beacons' instrument: an explorer carrying it (landed, flying) reads nothing until it perches
+    robots = [RobotSpec(id=0, role="base", x_m=1.0, y_m=0.5, scanner=True), RobotSpec(id=1, x_m=5.0, y_m=-1.0, scanner=True)]
+    w = world(robots)
+    assert len(w.sense(0).scanner_m) == 32 and w.sense(1).scanner_m == []
+    w.place(1, 5.0, -1.0, 1.0)  # hovering
+    assert w.sense(1).scanner_m == []
+    w.place(1, 5.0, -1.0, 10.0)  # against the ceiling: perched
+    assert w.state[1] == int(wire.RobotState.PERCHED)
+    s1 = w.sense(1)
+    assert len(s1.scanner_m) == 32
+    assert s1.scanner_m[0] == pytest.approx(1.0)  # ahead (+x): the wall at x = 6
+    assert s1.scanner_m[8] == pytest.approx(1.0)  # to the right (-y): the wall at y = -2
+    assert s1.scanner_m[16] == pytest.approx(5.0)  # back (-x): the base on the floor is out of its band
+
     sc = Scenario(room=Room(polygons=BOX), robots=(RobotSpec(id=0, x_m=1.0, y_m=0.5),))
     w = World(sc)
     samples = []
