@@ -87,6 +87,8 @@ class RoleOutput:
     terms: dict[str, float] = field(default_factory=dict)
 
 
+_NAV_REQUEST = pk.NavRequest().encode()  # the same bytes every time: encoded once
+
 # A beacon's navigation signal: (d^b in its own frame, perch at its tip) or None.
 NavSource = Callable[[wire.Sense], tuple[tuple[float, float, float], bool] | None]
 
@@ -317,7 +319,7 @@ class ExplorerRole:
             self.pending = None
         for k in (self.ref, self.pending):
             if k is not None and tick - self.last_request_tick >= self.nav.request_every_ticks:
-                out.tx.append(Outgoing(wire.Medium.RADIO, k, pk.NavRequest().encode()))
+                out.tx.append(Outgoing(wire.Medium.RADIO, k, _NAV_REQUEST))
         if any(o.dest in (self.ref, self.pending) for o in out.tx):
             self.last_request_tick = tick
         if self.pending is not None and self.pending in sightings:
@@ -479,9 +481,7 @@ class Brain:
         return out
 
     def step(self, sense: wire.Sense, rx: list[wire.RxPacket]) -> Decision:
-        from .swarm_roles import SwarmExplorerRole
-
-        heard = self._decode(rx)
+        heard = self._decode(rx) if rx else []
         hops = (-1, -1, -1)
         if self.explorer is not None:
             out = self.explorer.step(sense, heard)
@@ -496,6 +496,8 @@ class Brain:
                 hops = self.beacon.hops()
             if getattr(self.beacon, "released", False):
                 # Redeploying: it let go of the ceiling this tick; it flies as an explorer from the next.
+                from .swarm_roles import SwarmExplorerRole
+
                 self.role = wire.Role.EXPLORER
                 self.explorer = SwarmExplorerRole.released(self.view, self.rng, sense)
                 self.beacon = None

@@ -81,6 +81,8 @@ class Tick:
 
 
 _GONE = (int(wire.RobotState.DEAD), int(wire.RobotState.CRASHED))  # deaf to the radio
+_DEAD = int(wire.RobotState.DEAD)  # a plain int: comparing with the IntEnum goes through enum's machinery
+_NOTHING: list[wire.RxPacket] = []  # no packets due (never mutated: the brain only reads it)
 
 
 class Lockstep:
@@ -106,13 +108,15 @@ class Lockstep:
         decisions: dict[int, Decision] = {}
         cmds: dict[int, wire.Cmd] = {}
         sent: list[tuple[int, wire.Tx]] = []
-        for i, k in enumerate(self.ids):
-            if w.state[i] == wire.RobotState.DEAD:
+        rx_due, brains = self.rx_due, self.brains
+        for k, state in zip(self.ids, w.state.tolist(), strict=True):
+            if state == _DEAD:
                 continue  # its process is gone: no brain, no command, no radio
-            d = decisions[k] = self.brains[k].step(senses[k], self.rx_due.get(k, []))
-            cmds[k] = wire.Cmd(k, tick, d.pitch_rad, d.roll_rad, d.yaw_rad, d.thrust_frac, d.flags, len(d.tx))
-            w.apply(k, cmds[k])
-            sent += [(k, wire.Tx(tick, int(o.medium), o.dest, o.payload)) for o in d.tx]
+            d = decisions[k] = brains[k].step(senses[k], rx_due.get(k, _NOTHING))
+            cmd = cmds[k] = wire.Cmd(k, tick, d.pitch_rad, d.roll_rad, d.yaw_rad, d.thrust_frac, d.flags, len(d.tx))
+            w.apply(k, cmd)
+            if d.tx:
+                sent += [(k, wire.Tx(tick, int(o.medium), o.dest, o.payload)) for o in d.tx]
         c2 = time.perf_counter()
         for k, tx in sent:
             self.channel.submit(k, tx, tick)

@@ -46,15 +46,19 @@ from swarmbed.geometry import line_of_sight, wrap_angle
 from .params import IrSensor
 
 
-def pairs_within(xy_m: np.ndarray, radius_m: float) -> np.ndarray:
-    """(P, 2) index pairs i < j whose horizontal distance is at most radius_m, in lexicographic order."""
+def pairs_within(xy_m: np.ndarray, radius_m: float, ordered: bool = True) -> np.ndarray:
+    """(P, 2) index pairs i < j whose horizontal distance is at most radius_m, in lexicographic order.
+
+    ordered=False: in the tree's order (which is not part of its contract), for callers whose
+    result does not depend on it (`detect` sorts its own output; ray casts take minima).
+    """
     xy = np.asarray(xy_m, dtype=float).reshape(-1, 2)
     if len(xy) < 2:
         return np.zeros((0, 2), dtype=np.intp)
     pairs = cKDTree(xy).query_pairs(radius_m, output_type="ndarray").astype(np.intp, copy=False)
     if len(pairs) == 0:
         return pairs.reshape(0, 2)
-    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]  # the tree's order is not part of its contract
+    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))] if ordered else pairs
 
 
 def emitting_now(emitting: np.ndarray, pairs: np.ndarray, tick: int, p: IrSensor) -> np.ndarray:

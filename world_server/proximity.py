@@ -66,6 +66,9 @@ def true_ranges(
             cc = (c * c).sum(axis=1)
             # Nearest bodies first: in a crowd they stop every ray, and a farther body can
             # then be skipped, exactly (below).
+            if len(c) < _NEAR_FIRST_ABOVE:  # a few bodies: one pass costs fewer numpy calls
+                _hit_bodies(d, r_obs, c, cc, yaw_rad[src], cos_wa, sin_wa, body_radius_m)
+                return d
             near = cc <= (body_radius_m + _NEAR_FIRST_M) ** 2
             for part in (np.flatnonzero(near), np.flatnonzero(~near)):
                 _hit_bodies(d, r_obs[part], c[part], cc[part], yaw_rad[src[part]], cos_wa, sin_wa, body_radius_m)
@@ -75,6 +78,7 @@ def true_ranges(
 # Bodies whose centre lies within this of the body radius are cast against first; in a
 # crowd (explorers 0.6-0.7 m apart on the floor) they bound every ray well under it.
 _NEAR_FIRST_M = 0.75
+_NEAR_FIRST_ABOVE = 2_000  # candidate bodies; below, the second pass saves less than its calls cost
 
 
 def _hit_bodies(d, r_obs, c, cc, yaw_rad, cos_wa, sin_wa, radius_m) -> None:

@@ -392,7 +392,7 @@ class World:
         # one neighbour search serves the IR sensor and proximity; the few scanners search their own
         radius = p.airframe.radius_m
         reach = max(p.ir.range_m, p.proximity.max_range_m + radius)
-        pairs = ir_sensor.pairs_within(s.xy_m, reach)
+        pairs = ir_sensor.pairs_within(s.xy_m, reach, ordered=False)
         dxy = s.xy_m[pairs[:, 1]] - s.xy_m[pairs[:, 0]]
         near_m = np.hypot(dxy[:, 0], dxy[:, 1])
         ir_pairs = pairs[near_m <= p.ir.range_m]
