@@ -44,7 +44,13 @@ def true_ranges(
     m = len(obs)
     ang = body_angles_rad(rays_k)
     d = np.full((m, rays_k), float(max_range_m))
-    if len(walls) and m:
+    if len(walls) and m and m * rays_k * len(walls) <= _EVERY_WALL_TESTS:
+        # a few rays: every ray against every wall costs fewer numpy calls than choosing
+        # (a wall out of reach is hit, if at all, beyond the cap: the same ranges)
+        world_ang = (yaw_rad[obs][:, None] + ang[None, :]).reshape(-1)
+        origins = np.repeat(xy_m[obs], rays_k, axis=0)
+        d = ray_distances(origins, world_ang, max_range_m, walls).reshape(m, rays_k)
+    elif len(walls) and m:
         # only robots with a wall in reach cast rays, and only against the walls in reach of one of them
         reach = point_segment_distance(xy_m[obs], walls) <= max_range_m  # (M, W)
         rows = np.flatnonzero(reach.any(axis=1))
@@ -79,6 +85,10 @@ def true_ranges(
 # crowd (explorers 0.6-0.7 m apart on the floor) they bound every ray well under it.
 _NEAR_FIRST_M = 0.75
 _NEAR_FIRST_ABOVE = 2_000  # candidate bodies; below, the second pass saves less than its calls cost
+# Below these many (ray, wall) and (ray, body) tests, testing them all is cheaper than
+# choosing which can hit: numpy's cost per call, not per element, dominates a small swarm.
+_EVERY_WALL_TESTS = 4_096
+_EVERY_RAY_TESTS = 2_048
 
 
 def _hit_bodies(d, r_obs, c, cc, yaw_rad, cos_wa, sin_wa, radius_m) -> None:
@@ -93,7 +103,12 @@ def _hit_bodies(d, r_obs, c, cc, yaw_rad, cos_wa, sin_wa, radius_m) -> None:
     keep = nearest < d.max(axis=1)[r_obs]
     if not keep.all():
         r_obs, c, cc, yaw_rad, nearest = r_obs[keep], c[keep], cc[keep], yaw_rad[keep], nearest[keep]
-    q, k = _rays_that_may_hit(c, cc, yaw_rad, d.shape[1], radius_m)
+    rays_k = d.shape[1]
+    if len(c) * rays_k <= _EVERY_RAY_TESTS:  # a few bodies: test every ray, fewer numpy calls
+        q = np.repeat(np.arange(len(c)), rays_k)
+        k = np.tile(np.arange(rays_k), len(c))
+    else:
+        q, k = _rays_that_may_hit(c, cc, yaw_rad, rays_k, radius_m)
     rq = r_obs[q]
     keep = nearest[q] < d[rq, k]
     q, k, rq = q[keep], k[keep], rq[keep]
