@@ -226,10 +226,9 @@ class ExplorerRole:
 
     def _sightings(self, sense: wire.Sense, altitude_m: float) -> dict[int, Sighting]:
         out = {}
-        for det in sense.detections:
-            note = self.beacons.get(det.emitter_id)
-            if note is None:
-                continue
+        beacons = self.beacons
+        for det in [d for d in sense.detections if d.emitter_id in beacons]:  # only beacons: a crowd costs a test each
+            note = beacons[det.emitter_id]
             out[det.emitter_id] = Sighting(det.emitter_id, det.range_m, det.bearing_rad, det.elevation_rad)
             # A beacon is static: its height above the floor is a running mean of
             # (my altitude + the height difference I see), good long before I switch to it.
