@@ -235,6 +235,18 @@ def test_explorer_does_not_perch_where_a_beacon_already_is():
     assert nav.spot_is_free(sense(0, altitude_m=1.0, flags=0))
 
 
+def test_an_explorer_in_a_crowd_keeps_only_the_beacons_it_sees():
+    # 120 other explorers around it and one beacon: only the beacon's range and place are kept
+    # (the only ones ever read), so a crowd costs it no work per robot seen
+    nav = ExplorerNavigation(20, P)
+    crowd = [det(k, 0.6 + 0.01 * k, 0.05 * k) for k in range(100, 220)]
+    frame = sense(0, detections=[det(5, 4.0, 0.0), *crowd], altitude_m=0.0, flags=wire.FLAG_LANDED)
+    assert nav.step(frame, [HopPacket(5, fwd=0, rev=2)]).head_for == 5
+    assert set(nav._ranges) == {5} and set(nav._where) == {5}
+    assert nav._ranges[5] == (4.0, 0.0)
+    assert nav.beacon_near(frame, (4.0, 0.0), 0.5) == 5
+
+
 # -- several beacons on a floor plan ---------------------------------------------------
 
 
