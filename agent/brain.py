@@ -238,6 +238,15 @@ class ExplorerRole:
             note.height_m = h if note.height_m is None else note.height_m + w * (h - note.height_m)
         return out
 
+    def _choose_reference(self, sightings: dict[int, Sighting], tick: int) -> int | None:
+        return select_reference(
+            self.ref,
+            list(sightings.values()),
+            self._flight_dir_e(),
+            switch_margin_m=self.nav.switch_margin_m,
+            max_elevation_rad=self.nav.overhead_max_elevation_rad,
+        )
+
     def _fresh_info(self, k: int | None, tick: int) -> pk.NavInfo | None:
         note = self.beacons.get(k) if k is not None else None
         if note is None or note.info is None or tick - note.info_tick > self.nav.beta_max_age_ticks:
@@ -303,13 +312,7 @@ class ExplorerRole:
         sightings = self._sightings(sense, altitude)
 
         # -- which beacon to reference (Sect. III-A.3) --
-        choice = select_reference(
-            self.ref,
-            list(sightings.values()),
-            self._flight_dir_e(),
-            switch_margin_m=self.nav.switch_margin_m,
-            max_elevation_rad=self.nav.overhead_max_elevation_rad,
-        )
+        choice = self._choose_reference(sightings, tick)
         if choice is not None and choice != self.ref:
             if choice != self.pending:
                 self.last_request_tick = -(10**9)  # ask the new one at once

@@ -57,6 +57,10 @@ ROBOT_HEIGHT_M = 0.566  # a robot this far above or below is out of the range se
 RANGE_SAMPLE_TICKS = 5  # readings enter the smoothing window at 10 Hz: enough to see past a passing robot
 SAME_DIRECTION_RAD = 0.2  # two reports of a taken spot this close in direction are about the same spot
 SEEN_RECENTLY_S = 0.5  # an explorer remembers a beacon's range this long through IR dropouts below it
+# A beacon masks its readings with the robots seen this many ticks back: in a crowd the shared
+# IR channel shows each only every ceil(m / 13) cycles; an explorer moves < 0.2 m in 0.2 s,
+# well within ROBOT_MATCH_M of where it was seen.
+MASK_MEMORY_TICKS = 10
 
 
 @dataclass(frozen=True)
@@ -189,6 +193,7 @@ class BeaconLogic:
         self._terminated_since_s: float | None = None
         self._demand_held: tuple[int, float] | None = None  # (demand count, since when)
         self._leave_at_s: float | None = None
+        self._recent: dict[int, tuple[wire.IrDetection, int]] = {}  # robot id -> (latest detection, tick)
 
     # -- one tick ----------------------------------------------------------------------
 
@@ -250,6 +255,9 @@ class BeaconLogic:
                     self.seen[d.emitter_id] = _Seen(x, y, z)
 
     def _note_ranges(self, sense: wire.Sense) -> None:
+        # The shared IR channel shows a crowd's robots only every few cycles: a robot seen
+        # within MASK_MEMORY_TICKS still explains the readings it shortens (it has not gone).
+        self._recent.update({d.emitter_id: (d, sense.tick) for d in sense.detections})
         ranges = readings_of(sense)
         if ranges is None:
             self._window = None  # a failed sensor: claim no empty space until it is back
@@ -262,7 +270,13 @@ class BeaconLogic:
         elif sense.tick % RANGE_SAMPLE_TICKS:
             return
         # A reading a robot explains is -inf: it never wins the window's maximum.
-        row = np.nan_to_num(mask_robots(ranges, sense.detections), nan=-np.inf)
+        recent = []
+        for k, (d, tick) in list(self._recent.items()):
+            if sense.tick - tick <= MASK_MEMORY_TICKS:
+                recent.append(d)
+            else:
+                del self._recent[k]
+        row = np.nan_to_num(mask_robots(ranges, recent), nan=-np.inf)
         self._window[self._window_filled % self._window_rows] = row
         self._window_filled += 1
         seen = np.isfinite(row)
@@ -459,8 +473,9 @@ class ExplorerNavigation:
         self.robot_id = robot_id
         self.params = params
         self.beacons = NeighbourTable(robot_id, params.silent_neighbour_s)
-        self._ranges: dict[int, tuple[float, float]] = {}  # beacon id -> (horizontal range, when)
-        self._where: dict[int, tuple[float, float, float]] = {}  # beacon id -> (x_m, y_m, when), own frame
+        # robot id -> (its latest detection, when): kept raw, turned into a range or a point
+        # only for the few beacons that are asked about (a crowd costs one dict entry each)
+        self._seen: dict[int, tuple[wire.IrDetection, float]] = {}
 
     def step(self, sense: wire.Sense, heard: Iterable[HopPacket]) -> ExplorerAdvice:
         now = sense.sim_time_s
@@ -468,17 +483,12 @@ class ExplorerNavigation:
             self.beacons.hear(packet, now)
         self.beacons.forget_silent(now)
         self.beacons.drain_departed()
-        # Only beacons' ranges and places are ever read (the gradients, a free spot, a taken
-        # one): a crowd of explorers around it costs nothing but this membership test.
-        known = self.beacons.by_id
-        for d in [d for d in sense.detections if d.emitter_id in known]:
-            horizontal_m = d.range_m * math.cos(d.elevation_rad)
-            self._ranges[d.emitter_id] = (horizontal_m, now)
-            x, y = sectors.polar_to_xy(horizontal_m, d.bearing_rad)
-            self._where[d.emitter_id] = (x, y, now)
+        # Every robot seen is remembered (one that perches is a beacon seen a moment ago),
+        # but its range and place are worked out only when asked, for beacons.
+        self._seen.update({d.emitter_id: (d, now) for d in sense.detections})
 
         def distance(k: int) -> float:
-            r, when = self._ranges.get(k, (math.inf, -math.inf))
+            r, when = self._range(k)
             return r if now - when <= self.params.silent_neighbour_s else math.inf
 
         heard_now = self.beacons.fresh()
@@ -494,6 +504,14 @@ class ExplorerNavigation:
                 name = {"rev": "reverse", "demand": "demand", "fwd": "forwards"}[by]
                 return ExplorerAdvice(best.robot_id, name, getattr(best, by))
         return ExplorerAdvice(-1, "none", UNKNOWN)
+
+    def _range(self, k: int) -> tuple[float, float]:
+        """(horizontal range of robot k at its latest detection, when), or (inf, -inf) if never seen."""
+        seen = self._seen.get(k)
+        if seen is None:
+            return math.inf, -math.inf
+        d, when = seen
+        return d.range_m * math.cos(d.elevation_rad), when
 
     def rank(self, k: int) -> tuple[int, int]:
         """How far beacon k is from where explorers are needed: lower is nearer.
@@ -529,7 +547,7 @@ class ExplorerNavigation:
         """
         now = sense.sim_time_s
         for k in self.beacons.by_id:
-            r, when = self._ranges.get(k, (math.inf, -math.inf))
+            r, when = self._range(k)
             if now - when <= SEEN_RECENTLY_S and r < self.params.min_spot_gap_m:
                 return False
         return True
@@ -548,9 +566,10 @@ class ExplorerNavigation:
         now = sense.sim_time_s
         skip = set(exclude)
         for k in self.beacons.by_id:
-            if k in skip or k not in self._where:
+            if k in skip or k not in self._seen:
                 continue
-            x, y, when = self._where[k]
+            d, when = self._seen[k]
+            x, y, _ = detection_xyz(d)
             if now - when <= SEEN_RECENTLY_S and math.hypot(x - spot_xy_m[0], y - spot_xy_m[1]) < radius_m:
                 return k
         return -1

@@ -69,6 +69,10 @@ SPOT_REPORT_S = 1.0  # blocked at a taken spot this long, an explorer tells its 
 REJOIN_M = 1.5  # farther than this off a beacon's leg, an explorer flies to the beacon first...
 ON_LEG_M = 0.75  # ...until it is this close to the leg
 FIX_GAP_RESET_TICKS = 25  # no fix for this long (0.5 s): the position filter starts again at the next one
+# A swarm reference missing from this cycle's detections but seen this many ticks back is
+# kept: in a crowd the shared IR channel shows each robot only every ceil(m / 13) cycles, and
+# choosing again every cycle would flip between beacons seen in alternate cycles.
+REF_HOLD_TICKS = 10
 
 
 def hop_packets(heard: list[Heard]) -> list[HopPacket]:
@@ -194,6 +198,7 @@ class SwarmExplorerRole(ExplorerRole):
         self.idle_since_s: float | None = None
         self.idle_landed = False  # landed for want of a signal: it takes off again when one comes
         self.approaching = False  # flying to its reference beacon before taking its leg
+        self.ref_seen_tick: int | None = None  # when the reference was last among the detections
 
     @classmethod
     def released(cls, view: AgentView, rng: np.random.Generator, sense: wire.Sense) -> SwarmExplorerRole:
@@ -227,9 +232,20 @@ class SwarmExplorerRole(ExplorerRole):
         seen = super()._sightings(sense, altitude_m)
         if self.ref is None:
             return seen
+        if self.ref in seen:
+            self.ref_seen_tick = sense.tick
         return {k: s for k, s in seen.items() if k == self.ref or self.swarm.downhill_of(k, self.ref)}
 
+    def _choose_reference(self, sightings: dict[int, Sighting], tick: int) -> int | None:
+        if (
+            self.ref is not None and self.ref not in sightings and self._swarm_ref()
+            and self.ref_seen_tick is not None and tick - self.ref_seen_tick <= REF_HOLD_TICKS
+        ):
+            return self.ref  # not seen this cycle, but a moment ago: the channel's turn, not a loss
+        return super()._choose_reference(sightings, tick)
+
     def _switch(self, k: int, s: Sighting, info: pk.NavInfo, altitude_m: float) -> None:
+        self.ref_seen_tick = self._tick
         super()._switch(k, s, info, altitude_m)
         if not info.valid:
             # Its beacon has no signal (HOLD): the old leg, drawn in the old beacon's frame,

@@ -235,16 +235,15 @@ def test_explorer_does_not_perch_where_a_beacon_already_is():
     assert nav.spot_is_free(sense(0, altitude_m=1.0, flags=0))
 
 
-def test_an_explorer_in_a_crowd_keeps_only_the_beacons_it_sees():
-    # 120 other explorers around it and one beacon: only the beacon's range and place are kept
-    # (the only ones ever read), so a crowd costs it no work per robot seen
+def test_a_robot_seen_just_before_it_became_a_beacon_takes_the_spot():
+    # Explorer 6 is seen climbing to the spot, then perches and is heard as a beacon while the
+    # IR sensor misses it straight overhead: the spot is taken (ranges are remembered raw).
     nav = ExplorerNavigation(20, P)
-    crowd = [det(k, 0.6 + 0.01 * k, 0.05 * k) for k in range(100, 220)]
-    frame = sense(0, detections=[det(5, 4.0, 0.0), *crowd], altitude_m=0.0, flags=wire.FLAG_LANDED)
-    assert nav.step(frame, [HopPacket(5, fwd=0, rev=2)]).head_for == 5
-    assert set(nav._ranges) == {5} and set(nav._where) == {5}
-    assert nav._ranges[5] == (4.0, 0.0)
-    assert nav.beacon_near(frame, (4.0, 0.0), 0.5) == 5
+    heard = [HopPacket(5, fwd=3, rev=1)]
+    nav.step(sense(0, detections=[det(5, 4.0, 0.0), det(6, 0.9, 0.1, 1.2)], altitude_m=1.0, flags=0), heard)
+    nav.step(sense(5, detections=[det(5, 4.0, 0.0)], altitude_m=1.0, flags=0), [*heard, HopPacket(6, fwd=4, rev=2)])
+    assert not nav.spot_is_free(sense(5, altitude_m=1.0, flags=0))
+    assert nav.beacon_near(sense(5, altitude_m=1.0, flags=0), (0.3, 0.0), 0.5) == 6
 
 
 # -- several beacons on a floor plan ---------------------------------------------------
