@@ -554,3 +554,18 @@ def test_a_hole_is_refilled_beyond_the_lost_robot_unless_a_wall_is_near_behind_i
     assert k is not None
     dx = floor.xy[k][0] - hole[0]  # along the base's line to the hole
     assert dx == pytest.approx(P.refill_offset_m if beyond else -P.refill_offset_m, abs=0.05)
+
+
+def test_a_robot_seen_a_few_cycles_ago_still_explains_the_reading_it_shortens():
+    # The shared IR channel shows a crowd's robots every few cycles: robot 7, seen at tick 3
+    # 1 m ahead, still hides the wall on ray 0 at the sample of tick 5 where it is not seen.
+    logic = BeaconLogic(9, P)
+    open_ranges = (3.0,) * 8
+    blocked = (0.75,) + (3.0,) * 7
+    logic.step(sense(0, proximity=open_ranges), [])
+    logic.step(sense(3, proximity=blocked, detections=[det(7, 1.0, 0.0)]), [])
+    logic.step(sense(5, proximity=blocked), [])
+    assert logic._window[1][0] == -np.inf  # explained: never the window's maximum
+    # ...but not for ever: at tick 20 (17 ticks on) the short reading is a wall
+    logic.step(sense(20, proximity=blocked), [])
+    assert logic._window[2][0] == pytest.approx(0.75)  # the third sample taken
