@@ -408,16 +408,21 @@ class World:
         prox = proximity.add_noise(prox, p.proximity.max_range_m, p.proximity.sd_m, p.proximity.sd_frac, rng)
         # The scanner is the beacons' instrument (Sect. III-B): it scans while its robot hangs
         # on the ceiling, and on the base; the only robots whose brain labels its readings.
-        scanning = alive & ~self.prox_off & self.has_scanner & ((st == PERCHED) | self._base)
-        scan_obs = np.flatnonzero(scanning)
-        scan = self._ranges(scan_obs, p.scanner.rays, p.scanner.max_range_m, radius,
-                            _neighbours_of(s.xy_m, scan_obs, p.scanner.max_range_m + radius))
+        # Its noise is still drawn for every robot that carries one (a fixed number of draws
+        # per carrier, as before the scan was gated), so the sensor stream does not move.
+        carrying = np.flatnonzero(alive & ~self.prox_off & self.has_scanner)
+        scanning = (st[carrying] == PERCHED) | self._base[carrying]
+        scan_obs = carrying[scanning]
+        scan = np.full((len(carrying), p.scanner.rays), float(p.scanner.max_range_m))
+        scan[scanning] = self._ranges(scan_obs, p.scanner.rays, p.scanner.max_range_m, radius,
+                                      _neighbours_of(s.xy_m, scan_obs, p.scanner.max_range_m + radius))
         scan = proximity.add_noise(scan, p.scanner.max_range_m, p.scanner.sd_m, 0.0, rng)
         if self.prox_bad.any():
             bad = self.prox_bad[prox_obs]
             prox[bad] = rng.random((int(bad.sum()), prox.shape[1])) * p.proximity.max_range_m
-            bad = self.prox_bad[scan_obs]
+            bad = self.prox_bad[carrying]
             scan[bad] = rng.random((int(bad.sum()), scan.shape[1])) * p.scanner.max_range_m
+        scan = scan[scanning]
 
         # The IR self-reflection weakens with the distance it travels: its noise grows with it.
         a = p.altimeter
