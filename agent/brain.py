@@ -87,6 +87,8 @@ class RoleOutput:
     terms: dict[str, float] = field(default_factory=dict)
 
 
+_NAV_REQUEST = pk.NavRequest().encode()  # the same bytes every time: encoded once
+
 # A beacon's navigation signal: (d^b in its own frame, perch at its tip) or None.
 NavSource = Callable[[wire.Sense], tuple[tuple[float, float, float], bool] | None]
 
@@ -224,10 +226,9 @@ class ExplorerRole:
 
     def _sightings(self, sense: wire.Sense, altitude_m: float) -> dict[int, Sighting]:
         out = {}
-        for det in sense.detections:
-            note = self.beacons.get(det.emitter_id)
-            if note is None:
-                continue
+        beacons = self.beacons
+        for det in [d for d in sense.detections if d.emitter_id in beacons]:  # only beacons: a crowd costs a test each
+            note = beacons[det.emitter_id]
             out[det.emitter_id] = Sighting(det.emitter_id, det.range_m, det.bearing_rad, det.elevation_rad)
             # A beacon is static: its height above the floor is a running mean of
             # (my altitude + the height difference I see), good long before I switch to it.
@@ -236,6 +237,15 @@ class ExplorerRole:
             w = max(1.0 / note.height_n, self.nav.beacon_height_lowpass_min)
             note.height_m = h if note.height_m is None else note.height_m + w * (h - note.height_m)
         return out
+
+    def _choose_reference(self, sightings: dict[int, Sighting], tick: int) -> int | None:
+        return select_reference(
+            self.ref,
+            list(sightings.values()),
+            self._flight_dir_e(),
+            switch_margin_m=self.nav.switch_margin_m,
+            max_elevation_rad=self.nav.overhead_max_elevation_rad,
+        )
 
     def _fresh_info(self, k: int | None, tick: int) -> pk.NavInfo | None:
         note = self.beacons.get(k) if k is not None else None
@@ -302,13 +312,7 @@ class ExplorerRole:
         sightings = self._sightings(sense, altitude)
 
         # -- which beacon to reference (Sect. III-A.3) --
-        choice = select_reference(
-            self.ref,
-            list(sightings.values()),
-            self._flight_dir_e(),
-            switch_margin_m=self.nav.switch_margin_m,
-            max_elevation_rad=self.nav.overhead_max_elevation_rad,
-        )
+        choice = self._choose_reference(sightings, tick)
         if choice is not None and choice != self.ref:
             if choice != self.pending:
                 self.last_request_tick = -(10**9)  # ask the new one at once
@@ -317,7 +321,7 @@ class ExplorerRole:
             self.pending = None
         for k in (self.ref, self.pending):
             if k is not None and tick - self.last_request_tick >= self.nav.request_every_ticks:
-                out.tx.append(Outgoing(wire.Medium.RADIO, k, pk.NavRequest().encode()))
+                out.tx.append(Outgoing(wire.Medium.RADIO, k, _NAV_REQUEST))
         if any(o.dest in (self.ref, self.pending) for o in out.tx):
             self.last_request_tick = tick
         if self.pending is not None and self.pending in sightings:
@@ -479,9 +483,7 @@ class Brain:
         return out
 
     def step(self, sense: wire.Sense, rx: list[wire.RxPacket]) -> Decision:
-        from .swarm_roles import SwarmExplorerRole
-
-        heard = self._decode(rx)
+        heard = self._decode(rx) if rx else []
         hops = (-1, -1, -1)
         if self.explorer is not None:
             out = self.explorer.step(sense, heard)
@@ -496,6 +498,8 @@ class Brain:
                 hops = self.beacon.hops()
             if getattr(self.beacon, "released", False):
                 # Redeploying: it let go of the ceiling this tick; it flies as an explorer from the next.
+                from .swarm_roles import SwarmExplorerRole
+
                 self.role = wire.Role.EXPLORER
                 self.explorer = SwarmExplorerRole.released(self.view, self.rng, sense)
                 self.beacon = None

@@ -235,6 +235,17 @@ def test_explorer_does_not_perch_where_a_beacon_already_is():
     assert nav.spot_is_free(sense(0, altitude_m=1.0, flags=0))
 
 
+def test_a_robot_seen_just_before_it_became_a_beacon_takes_the_spot():
+    # Explorer 6 is seen climbing to the spot, then perches and is heard as a beacon while the
+    # IR sensor misses it straight overhead: the spot is taken (ranges are remembered raw).
+    nav = ExplorerNavigation(20, P)
+    heard = [HopPacket(5, fwd=3, rev=1)]
+    nav.step(sense(0, detections=[det(5, 4.0, 0.0), det(6, 0.9, 0.1, 1.2)], altitude_m=1.0, flags=0), heard)
+    nav.step(sense(5, detections=[det(5, 4.0, 0.0)], altitude_m=1.0, flags=0), [*heard, HopPacket(6, fwd=4, rev=2)])
+    assert not nav.spot_is_free(sense(5, altitude_m=1.0, flags=0))
+    assert nav.beacon_near(sense(5, altitude_m=1.0, flags=0), (0.3, 0.0), 0.5) == 6
+
+
 # -- several beacons on a floor plan ---------------------------------------------------
 
 
@@ -543,3 +554,18 @@ def test_a_hole_is_refilled_beyond_the_lost_robot_unless_a_wall_is_near_behind_i
     assert k is not None
     dx = floor.xy[k][0] - hole[0]  # along the base's line to the hole
     assert dx == pytest.approx(P.refill_offset_m if beyond else -P.refill_offset_m, abs=0.05)
+
+
+def test_a_robot_seen_a_few_cycles_ago_still_explains_the_reading_it_shortens():
+    # The shared IR channel shows a crowd's robots every few cycles: robot 7, seen at tick 3
+    # 1 m ahead, still hides the wall on ray 0 at the sample of tick 5 where it is not seen.
+    logic = BeaconLogic(9, P)
+    open_ranges = (3.0,) * 8
+    blocked = (0.75,) + (3.0,) * 7
+    logic.step(sense(0, proximity=open_ranges), [])
+    logic.step(sense(3, proximity=blocked, detections=[det(7, 1.0, 0.0)]), [])
+    logic.step(sense(5, proximity=blocked), [])
+    assert logic._window[1][0] == -np.inf  # explained: never the window's maximum
+    # ...but not for ever: at tick 20 (17 ticks on) the short reading is a wall
+    logic.step(sense(20, proximity=blocked), [])
+    assert logic._window[2][0] == pytest.approx(0.75)  # the third sample taken
