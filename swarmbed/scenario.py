@@ -247,6 +247,10 @@ class Scenario:
         cx = anchor.x_m + self.swarm.cluster_offset_m[0]
         cy = anchor.y_m + self.swarm.cluster_offset_m[1]
         taken = [(r.x_m, r.y_m) for r in self.robots]
+        # the room's outline, a body's radius in: a large cluster leaves out the slots past it
+        # (200 robots in the hall: the columns nearest the wall), and gets longer instead
+        margin = self.world.airframe.radius_m + 0.05
+        bx0, by0, bx1, by1 = self.room.bounds if self.room.segments else (-math.inf,) * 2 + (math.inf,) * 2
         out = []
         slot = 0
         while len(out) < n:
@@ -254,6 +258,14 @@ class Scenario:
             slot += 1
             x = cx + row * s
             y = cy + (col - (cols - 1) / 2) * s
+            if not (bx0 + margin <= x <= bx1 - margin):
+                if x > bx1 - margin:
+                    raise ConfigError(f"{self.name}: the cluster of {n} explorers runs out of the room at x = "
+                                      f"{x:.1f} m; run fewer robots, or set [swarm] cluster_columns, "
+                                      "cluster_spacing_m or cluster_offset_m so that it fits")
+                continue
+            if not by0 + margin <= y <= by1 - margin:
+                continue
             # never on top of a listed robot (two bodies of 0.25 m radius need 0.5 m)
             if any(math.hypot(x - tx, y - ty) < max(s, 0.55) for tx, ty in taken):
                 continue
