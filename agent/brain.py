@@ -16,7 +16,7 @@ in-process harness (swarmbed/inprocess.py):
        climb slowly until the ceiling holds it → perched, when it becomes a beacon;
   3. telemetry every `telemetry_every_ticks`: role, mode, reference, waypoint, every term.
 
-Roles are separate objects so that the swarm behaviour (issue 6: agent/swarm.py) can
+Roles are separate objects so that the swarm behaviour (agent/swarm.py) can
 plug in as what a beacon signals (`BeaconRole.nav_source`) and where an explorer heads,
 without touching the flight code. Randomness (the loiter times) comes from one
 `numpy.random.Generator` seeded from `view.seed`; time from the sense frames.

@@ -1,4 +1,4 @@
-"""`swarmbed agent --ids 3,4,5`: several robots in one agent process (`pack` > 1, issue 13).
+"""`swarmbed agent --ids 3,4,5`: several robots in one agent process (`pack` > 1).
 
 Each robot keeps what makes it a robot: its own `Brain` (its own state and random
 stream), only its own frames (`robot/K/sense`, `radio/rx/K`), its own command, packets and

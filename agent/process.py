@@ -7,7 +7,7 @@ says whether one is coming), run the brain, send its packets on `radio/tx/K`, th
 command on `robot/K/cmd` (the command carries the packet count, so the radio knows when
 it has them all), and telemetry on `robot/K/telemetry` for the log.
 
-Two threads, on purpose (issue 9):
+Two threads, on purpose (measured: an agent's cycle costs least this way):
   - the control thread blocks on the sense subscription, which keeps only the newest
     frame (`bus.newest`): Zenoh wakes it straight from its network thread, and a robot
     that falls behind in realtime flies on the newest frame instead of a backlog;

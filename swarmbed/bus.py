@@ -8,7 +8,7 @@ the radio, the agents, the recorder and the launcher call these helpers instead.
   to exactly the router it was given and nothing else on the network. It says clearly
   whether the router was unreachable or refused the password.
 - `publisher(session, key)` is reliable with congestion control BLOCK by default: with
-  DROP and express publishers a lockstep barrier lost frames at 10 agents (DESIGN.md §2),
+  DROP and express publishers a lockstep barrier lost frames at 10 agents (docs/architecture.md),
   with BLOCK it lost none. Pass `block=False` only for data that may be lost. It is not
   a Zenoh declared publisher (see `Publisher`): declare none anywhere else either, since
   a declared publisher makes the session drop puts on keys whose subscribers the ACL
@@ -106,7 +106,7 @@ def client_config_dict(connect: list[str], secret: Secret | None) -> dict[str, A
             "link": {"tx": {"lease": int(LEASE_S * 1000)}},
             # Zenoh puts messages over 3 kB (a crowd's sense frames) into shared memory by
             # default; through the router that saved nothing here and cost every agent 20 MB
-            # of resident pool pages and 20 % more CPU (100 robots, issue 9).
+            # of resident pool pages and 20 % more CPU (100 robots).
             "shared_memory": {"enabled": False},
         },
         "adminspace": {"enabled": False},
@@ -155,7 +155,7 @@ ONE_THREAD_RUNTIME = (
 def one_runtime_thread() -> None:
     """Run this process's Zenoh I/O on one thread instead of five; call before the first session.
 
-    Issue 9: an agent's frame, packets and command then go in and out on one thread with no
+    An agent's frame, packets and command then go in and out on one thread with no
     hand-over between Zenoh's rx, tx and app threads; at 20 robots its Zenoh threads spent
     about half the CPU. Only for a process whose subscriber callbacks never put: a
     callback runs on that same thread, and a put that blocks there (congestion control
@@ -283,12 +283,12 @@ def subscribe_msgs(
 
     A sample that does not decode (`wire.WireError` from the body, or from the callback
     while it reads the key) is dropped with one warning and `on_malformed()` (to count it);
-    it never reaches the callback and never ends the subscription (DESIGN.md §2). Any
+    it never reaches the callback and never ends the subscription (docs/architecture.md). Any
     `WireError` the callback raises counts so: a callback that decodes or parses more of the
     sample (the key's robot id) is judging the same sample; one that encodes must not let it out.
 
     The callback runs on the Python thread zenoh-python hands each sample to, not on
-    Zenoh's network thread (`indirect=False`): tried for issue 9 (one wake-up less per
+    Zenoh's network thread (`indirect=False`): tried (one wake-up less per
     message), it measured no better (lockstep, 10 and 20 robots, 4 alternating runs
     each: 2658 against 2309 µs per robot-tick in all), the network thread then waiting
     for the GIL.
@@ -330,7 +330,7 @@ def newest(session: zenoh.Session, key: str) -> Newest:
     """Subscribe to `key` keeping only its newest sample, for one thread that blocks in `recv()`.
 
     The wake-up of that thread is the only hand-over: no callback thread and no event-loop
-    hop in between (issue 9: an agent spent 30 % less CPU per control cycle than when each
+    hop in between (an agent spent 30 % less CPU per control cycle than when each
     frame went through a callback thread into its asyncio loop).
     """
     return Newest(session, key)

@@ -1,4 +1,4 @@
-"""Coverage of the floor by the beacon network, and how square its lattice is (issue 6 metrics).
+"""Coverage of the floor by the beacon network, and how square its lattice is.
 
 Coverage is the fraction of the free floor area in line of sight, within
 `coverage_radius_m`, of at least one perched beacon: what the beacons can watch. The free

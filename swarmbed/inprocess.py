@@ -16,7 +16,7 @@ So the same scenario and seed give the same truth digest as the distributed lock
 run. `Lockstep` is that tick and nothing else, for every in-process harness (the scenario
 tests' `Run` adds kills to it, unit tests step it with their own checks in between);
 `run_inprocess(scenario)` steps it for a whole run and records the truth, and the time it
-takes is the floor the distributed design is measured against (issue 9): `timing` splits
+takes is the floor the distributed design is measured against: `timing` splits
 it per component in µs per robot-tick.
 
 Faults of the scenario are not applied here (the launcher and the servers own them).

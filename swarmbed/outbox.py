@@ -4,7 +4,7 @@ Every process sends through an `Outbox`, so every message carries the per-publis
 sequence number the recorder uses to count gaps, and no caller repeats publisher
 set-up or congestion-control choices.
 
-Not express by default (issue 9): Zenoh then packs the messages a process sends in a
+Not express by default: Zenoh then packs the messages a process sends in a
 burst (the world's N sense frames, a robot's packets, command and telemetry) into one
 batch and one write, instead of one write and one wake-up of its send task each.
 Measured on the 2-core machine: a burst of 20 puts of 300 bytes costs 8 µs of CPU per

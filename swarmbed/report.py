@@ -424,7 +424,7 @@ def report(root: Path, plots: bool = True) -> dict:
             md += [f"![sweep]({p.name})", ""]
     if len(groups) == 1:
         only = next(iter(metrics["groups"].values()))
-        metrics.update(only.get("paper", {}))  # the paper's figures at the top level, as issue 4 names them
+        metrics.update(only.get("paper", {}))  # the paper's figures at the top level, as the paper's table names them
     (root / "metrics.json").write_text(json.dumps(metrics, indent=2, default=_plain) + "\n")
     (root / "report.md").write_text("\n".join(md) + "\n")
     return metrics

@@ -1,7 +1,7 @@
 """The router of a run: a Zenoh router with user/password authentication and an ACL from the scenario.
 
 Every other process of a run is a Zenoh *client* of this router, so the router is where
-the robots' isolation is enforced (DESIGN.md §1): it authenticates each session by the
+the robots' isolation is enforced (docs/architecture.md): it authenticates each session by the
 user and password of the run's credentials and then applies an access-control list,
 default deny, generated from the scenario:
 
@@ -34,7 +34,7 @@ be used; `bus.publisher` puts through the session instead.
 A `low_pass_filter` on `radio/tx/*` drops, at the router, any packet larger than the
 largest valid Tx: the second line behind the radio emulator's exact size gate.
 
-Meshing (`--connect` other routers, issue 8): Zenoh's user/password exchange is one-way,
+Meshing (`--connect` other routers: zones on several hosts): Zenoh's user/password exchange is one-way,
 so the router that *accepts* a link knows the other is user `router`, while the one that
 *opens* it learns nothing but the peer's Zenoh id. Each router therefore takes its Zenoh
 id from its `--index` and the router password (`router_zid`), and trusts the ids of the

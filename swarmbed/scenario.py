@@ -1,7 +1,7 @@
 """Scenarios: one TOML file → one frozen, typed `Scenario`, loaded once.
 
 A scenario is the room, the robots, every component's parameters, the fault schedule,
-the targets, the duration and seed, and the success criteria (DESIGN.md §5). Every
+the targets, the duration and seed, and the success criteria. Every
 field has a default; an unknown or ill-typed field is a `ConfigError` naming the file,
 the field and what was expected. `Scenario.to_toml()` writes the resolved scenario back,
 which is what a run folder keeps and what every process of a run loads.
@@ -176,7 +176,7 @@ class Scenario:
     faults: tuple[Fault, ...] = ()
     targets: tuple[Target, ...] = ()
     success: Success = field(default_factory=Success)
-    # robots per agent process (issue 13): 1, the default, is one OS process per robot; K > 1
+    # robots per agent process: 1, the default, is one OS process per robot; K > 1
     # runs robots in id order K to a process, each its own brain (`packs()`, README "Packing")
     pack: int = 1
 

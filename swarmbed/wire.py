@@ -13,7 +13,7 @@ structs encoded as msgpack arrays: no field names on the wire, typed and validat
 decode. Anything malformed, truncated, oversized, of another kind or another version
 raises `WireError` and nothing else, so a process can count it, log it and go on.
 
-Key expressions (DESIGN.md §2) are built only by `Keys`; `<run>` namespaces one run.
+Key expressions (docs/architecture.md) are built only by `Keys`; `<run>` namespaces one run.
 """
 
 from __future__ import annotations
@@ -148,7 +148,7 @@ class Cmd(_Msg):
     flags: int  # CMD_*
     n_tx: int  # radio packets this robot sent while handling this tick
     # this tick's Telemetry, already encoded (header and seq of robot/K/telemetry), or b"":
-    # one message out per control cycle instead of two (issue 13). The world never decodes
+    # one message out per control cycle instead of two. The world never decodes
     # it (bytes cost it a copy); the recorder logs it on robot/K/telemetry as if it had
     # come there, so the log is the same.
     telemetry: bytes = b""
@@ -344,7 +344,7 @@ def decode(data: bytes | bytearray | memoryview, expected: type[M]) -> M:
 
 
 class Keys:
-    """Every key expression of one run (DESIGN.md §2)."""
+    """Every key expression of one run (docs/architecture.md)."""
 
     ROOT = "swarmbed"
 

@@ -1,6 +1,6 @@
 """The world server: the only holder of ground truth (`swarmbed world`).
 
-It reads the resolved scenario, and each 20 ms control tick (DESIGN.md §3):
+It reads the resolved scenario, and each 20 ms control tick (docs/architecture.md, Time):
 publishes `truth` (every robot's true state), `clock` and each live robot's
 `robot/K/sense` (IR detections of other robots — id, range, clockwise bearing,
 elevation, all noisy —, 8 proximity ranges, altitude, ceiling distance, flags,

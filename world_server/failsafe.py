@@ -4,7 +4,7 @@ its process wedged) does not keep flying its last tilt for ever.
 
 The stabiliser (the paper's 500 Hz attitude controller) holds the last command for a
 moment, then levels out and hovers, then sinks gently to the floor — "fails safe within
-1 s" (issue 8). Pure: the command age in, the command to fly out.
+1 s". Pure: the command age in, the command to fly out.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Pure data with defaults and units in the names; a scenario's `[world]` table overrides
 any of them. Where the paper gives no number the default says where it came from:
-"ARGoS" is the eye-bot model of the ARGoS simulator (DESIGN.md §8), "paper" is Stirling
+"ARGoS" is the eye-bot model of the ARGoS simulator, "paper" is Stirling
 et al. 2012, "chosen" is a plausible value of ours, tuned so that the paper's
 controllers (agent/params.py) fly the Sect. IV corridor at ≈ 0.7 m/s.
 """

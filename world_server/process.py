@@ -1,6 +1,6 @@
 """`swarmbed world`: the world server process — the thin shell around `world_server.world.World`.
 
-One tick, lockstep (DESIGN.md §3):
+One tick, lockstep (docs/architecture.md, Time):
   0. faults due at n (`swarmbed.faults`): sensor failures and battery drains from the
      schedule and from `swarmbed fault`; a scheduled kill or restart takes its robot out
      of the world at exactly this tick (`robot_lost`); a restart's return tick puts it
@@ -67,7 +67,7 @@ class _Inbox:
         self.tick = -1  # the tick whose cmds are being collected
         self.cmds: dict[int, wire.Cmd] = {}
         # lockstep: the barrier's robots that have not answered yet; the tick loop wakes when
-        # it empties, not at every command (issue 9: N wake-ups of the loop per tick, each a
+        # it empties, not at every command (N wake-ups of the loop per tick, each a
         # GIL hand-over with the callback thread)
         self.waiting: set[int] = set()
         self.latest: dict[int, wire.Cmd] = {}

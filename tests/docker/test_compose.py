@@ -355,7 +355,7 @@ def test_live_container_faults_carry_the_runs_tick_and_their_duration(compose_ru
 
 @pytest.mark.slow
 def test_twelve_robot_containers_three_beacons_killed_and_refilled(tmp_path, image, containers):
-    """The issue's experiment: the open hall explored by 12 agent containers; a second after
+    """The swarm experiment: the open hall explored by 12 agent containers; a second after
     the third explorer perches as a beacon, the fault schedule `docker kill`s the three
     beacons; the run completes, the kills are events in the log (the containers exited 137),
     and explorers launched later perch in the holes (summary.json: holes refilled).

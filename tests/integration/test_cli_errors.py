@@ -130,7 +130,7 @@ def test_bench_with_malformed_sizes_is_an_argparse_error():
     assert_usage_error(res, "bench", "argument --robots", "'abc' is not an integer", "10,50,100")
 
 
-# -- swarmbed run: bad input refused before anything starts (issue 17) ---------------------
+# -- swarmbed run: bad input refused before anything starts -------------------------------
 
 
 @pytest.mark.parametrize(("args", "words"), [

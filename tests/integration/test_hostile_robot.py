@@ -1,4 +1,4 @@
-"""A hostile robot against a live run, in both clocks (issue 17).
+"""A hostile robot against a live run, in both clocks.
 
 The harness is a Zenoh client with one robot's credentials (robot 1, whose real agent runs
 too: a compromised robot process) that does on its own keys everything the ACL lets it do:

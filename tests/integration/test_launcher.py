@@ -51,7 +51,7 @@ def test_a_whole_run_leaves_its_folder_and_no_process(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     for name in ("run.mcap", "summary.json", "scenario.toml", "secrets/control.json"):
         assert (out / name).exists(), name
-    # the launcher kept every other password in memory and piped each child its own (issue 17)
+    # the launcher kept every other password in memory and piped each child its own
     assert not (out / "credentials.json").exists() and not (out / "zenoh-users.txt").exists()
     assert sorted(p.name for p in (out / "secrets").iterdir()) == ["control.json"]
     assert (out / "secrets" / "control.json").stat().st_mode & 0o777 == 0o600
@@ -149,7 +149,7 @@ def test_ctrl_c_mid_run_exits_130_and_stops_every_child(tmp_path):
 
 @pytest.mark.timeout(300)
 def test_after_the_world_is_sigkilled_the_summary_is_built_from_the_log(tmp_path):
-    """Issue 17, item 7: the world writes its counters only when it ends; killed, the summary
+    """The world writes its counters only when it ends; killed, the summary
     says what the log holds (ticks, the digest of its truth frames) instead of 0 ticks."""
     out = tmp_path / "run"
     with long_run(out) as proc:

@@ -1,7 +1,7 @@
 """The paper's experiment as a user runs it: `swarmbed run paper_corridor --trials 2`, then
 `swarmbed report`, through the real processes.
 
-What the report must hold (issue 4): metrics.json with every figure of Sect. V beside the
+What the report must hold: metrics.json with every figure of Sect. V beside the
 paper's, report.md with the side-by-side table and the verdicts, and the Fig. 6 plot. Two
 trials, so that the figures across trials (attach-point spread, the rank-sum test) exist;
 the table still says that the paper's figures are over its 15 trials.

@@ -1,4 +1,4 @@
-"""The router's own limits on what one robot may put on its own keys (issue 17, item 2),
+"""The router's own limits on what one robot may put on its own keys,
 through a real router: Zenoh's low-pass filter drops a cmd or telemetry larger than any real
 one before a single byte reaches a server (router.py says why its downsampling is not used)."""
 

@@ -1,4 +1,4 @@
-"""Two routers of one run meshed on loopback (issue 8's multi-host layout on one machine).
+"""Two routers of one run meshed on loopback (the multi-host zones' layout on one machine).
 
 Router A (index 0) has the world server and robot 0; router B (index 1, `--connect` A)
 has robot 1 and the recorder. Sense and cmd cross the mesh both ways, and the ACL

@@ -2,7 +2,7 @@
 
 Seeds 1..15 of `scenarios/paper_corridor.toml`, each stepped by `swarmbed.inprocess`
 (the world, one brain per robot, the radio channel: the data flow of a lockstep run
-without the messaging) until the explorer has perched. The bands are the issue's: ±35 %
+without the messaging) until the explorer has perched. The bands are these: ±35 %
 of the paper's value, ±0.1 m for the mean lateral offset, p > 0.05 for the switching
 test, and 15 of 15 successes. And the harness is the lockstep run: a short run through
 the real processes gives the same truth digest.

@@ -1,4 +1,4 @@
-"""The swarm survives losing robots, in-process (issue 8's must-show items on the swarm side).
+"""The swarm survives losing robots, in-process.
 
 `Run` (tests/scenarios/swarm_run.py) steps the World, the Brains and the radio Channel in
 one process, in the data flow of a lockstep run, and applies the scenario's `kill` faults

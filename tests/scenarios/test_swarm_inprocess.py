@@ -1,4 +1,4 @@
-"""The swarm behaviour on the shipped floors, in-process (issue 6; the healing part of issue 8).
+"""The swarm behaviour on the shipped floors, in-process (and how it heals).
 
 `Run` (tests/scenarios/swarm_run.py) steps the World, the Brains and the radio Channel
 in one process, in the data flow of a distributed lockstep run, and can kill a robot

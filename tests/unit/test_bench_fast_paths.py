@@ -1,4 +1,4 @@
-"""The fast paths of issue 9 compute exactly what the plain ones do (bit for bit, seeded cases).
+"""The fast paths compute exactly what the plain ones do (bit for bit, seeded cases).
 
 Each optimisation that chose a cheaper way to the same numbers is checked here against
 the straightforward way, on cases built to hit both sides of every size threshold.

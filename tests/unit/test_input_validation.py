@@ -1,4 +1,4 @@
-"""Bad input to `swarmbed run` refused before anything starts (issue 17, item 6), and the
+"""Bad input to `swarmbed run` refused before anything starts, and the
 swarm-size limit (item 1): the pure checks, without processes."""
 
 from __future__ import annotations

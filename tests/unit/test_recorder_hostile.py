@@ -1,4 +1,4 @@
-"""The recorder against a robot that lies on its own keys (issue 17, items 3 and 5): it never
+"""The recorder against a robot that lies on its own keys: it never
 raises on a sample, one bad field poisons nothing after it, a forged sequence number does not
 inflate the gaps, and whatever it does not write it counts, by robot and reason."""
 
