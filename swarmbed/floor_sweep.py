@@ -9,8 +9,8 @@ per-floor tuning. What a sweep reports per floor, sampled every simulated second
   t50_s, t90_s   when that share first reached 50 % and 90 %
   rooms visited  rooms whose rectangle a robot's body was inside at some second
   crashes        the world's crash events, by what was hit
-  landings       explorers that landed after taking off, by the mode their brain was in
-                 just before it started the landing (the reason it gave up)
+  landings       explorers that landed after taking off, by the last mode their brain
+                 reported before it started down (what it was doing when it gave up)
 
 and over the sweep: median and worst coverage, and how often each room was visited. One
 floor per process with `--jobs` (the cores are independent: nothing is shared).
@@ -36,6 +36,7 @@ from .scenario import TICK_HZ
 
 PERCHED = int(wire.RobotState.PERCHED)
 BODY_RADIUS_M = 0.25
+LANDING_MODES = ("landing", "down", "landed", "idle")  # the brain's modes on the way down and on the floor
 
 
 @dataclass
@@ -73,7 +74,6 @@ def run_floor(seed: int, robots: int, duration_s: float, size_m=floorplan.DEFAUL
     inner = np.array([(x0 + BODY_RADIUS_M, y0 + BODY_RADIUS_M, x1 - BODY_RADIUS_M, y1 - BODY_RADIUS_M)
                       for x0, y0, x1, y1 in (r.rect for r in rooms)])
     visited = np.zeros(len(rooms), dtype=bool)
-    modes: dict[int, str] = {}
     landings: Counter[str] = Counter()
     landing_from: dict[int, str] = {}
     crashes: Counter[str] = Counter()
@@ -83,16 +83,14 @@ def run_floor(seed: int, robots: int, duration_s: float, size_m=floorplan.DEFAUL
         for _ in range(TICK_HZ):
             done = sim.step()
             for k, d in done.decisions.items():
-                mode = d.telemetry.mode if d.telemetry is not None else modes.get(k, "")
-                if mode == "landing" and modes.get(k) not in (None, "landing"):
-                    landing_from[k] = modes[k]
-                modes[k] = mode
+                if d.telemetry is not None and d.telemetry.mode not in LANDING_MODES:
+                    landing_from[k] = d.telemetry.mode  # the last thing it did before any landing
             for ev in done.events:
                 if ev.kind == "crash":
                     crashes[str(ev.detail.get("into", "?"))] += 1
                 elif ev.kind == "landed":
                     for k in ev.robots:
-                        landings[landing_from.pop(k, "unknown")] += 1
+                        landings[landing_from.get(k, "unknown")] += 1
         on = world.state == PERCHED
         on[base] = True
         cover.update(world.s.xy_m[on])
