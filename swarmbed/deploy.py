@@ -847,7 +847,7 @@ class ComposeOutcome:
 
 
 def execute_compose(compose_file: str | Path, run_dir: str | Path | None = None,
-                    timeout_s: float = 600.0) -> ComposeOutcome:
+                    timeout_s: float = 600.0, view_url: str | None = None) -> ComposeOutcome:
     """run_compose, with the faults carried out and every container's exit code.
 
     `up -d`, then wait for the world container (not `--abort-on-container-exit`: a robot
@@ -856,6 +856,8 @@ def execute_compose(compose_file: str | Path, run_dir: str | Path | None = None,
     also on timeout, error or Ctrl-C. 124 on timeout. The scenario's process faults
     (`[[faults]]` kill, freeze, restart) and the live ones (`swarmbed fault kill|freeze|
     thaw|restart --run OUT`) are carried out on the robots' containers (`ContainerFaults`).
+    With `view_url`, the live run is streamed from the host to that Rerun viewer (`run
+    --backend docker --view [web]`): rerun is not in the image, the published router is.
     """
     from . import rundir
 
@@ -871,6 +873,7 @@ def execute_compose(compose_file: str | Path, run_dir: str | Path | None = None,
     code = 124
     plan = fault_plan(load(rd.scenario))
     driver = None
+    viewer = None
     phases: dict[str, float] = {}
     t = time.monotonic()
     try:
@@ -889,6 +892,10 @@ def execute_compose(compose_file: str | Path, run_dir: str | Path | None = None,
                               "published on the host: write the file without --no-publish")
         if endpoint is not None:  # the scheduled process faults, and the live ones of `swarmbed fault`
             driver = ContainerFaults(rd, plan, endpoint)
+        if view_url is not None:
+            from . import replay
+
+            viewer = replay.stream_live(rd, None, url=view_url, connect=[endpoint] if endpoint else None)
         world = _containers(run=meta["run"], service="world")[0]
         left = max(1.0, deadline - time.monotonic())
         try:
@@ -913,6 +920,8 @@ def execute_compose(compose_file: str | Path, run_dir: str | Path | None = None,
         subprocess.run(base + ["stop", "-t", "10", *clients], capture_output=True, timeout=180)
         subprocess.run(base + ["stop", "-t", "30", "recorder"], capture_output=True, timeout=60)
     finally:
+        if viewer is not None:
+            viewer.close()
         done = driver.close() if driver is not None else []
         exit_codes = _save_logs(meta["run"], rd.logs)
         subprocess.run(base + ["down", "--volumes", "--remove-orphans", "-t", "5"], capture_output=True, timeout=180)
@@ -955,7 +964,7 @@ def _save_logs(run: str, logs_dir: Path) -> dict[str, int | None]:
 
 
 def run_scenario_docker(scenario: Scenario, out_dir: str | Path, *, timeout_s: float | None = None,
-                        zones: int = 1) -> int:
+                        zones: int = 1, view: bool = False, view_url: str | None = None) -> int:
     """`swarmbed run --backend docker`: write the compose file, run it, write summary.json."""
     t0 = time.monotonic()
     # the containers must run the code this host runs (the scenario was resolved by it):
@@ -964,7 +973,11 @@ def run_scenario_docker(scenario: Scenario, out_dir: str | Path, *, timeout_s: f
     rd, compose_file = write_compose(scenario, out_dir, zones=zones)
     # generous: lockstep runs faster than real time when it can, slower when N is large
     timeout_s = timeout_s or 120.0 + 10.0 * scenario.duration_s
-    outcome = execute_compose(compose_file, rd.path, timeout_s)
+    if view and view_url is None:
+        from .replay import viewer_url
+
+        view_url = viewer_url()
+    outcome = execute_compose(compose_file, rd.path, timeout_s, view_url=view_url)
     code = outcome.code
     from .summary import write_summary
 

@@ -69,7 +69,12 @@ def add_arguments(p):
                    help="the run folder (default runs/<scenario>-<time>); an earlier run there is replaced: "
                         "the files swarmbed wrote for it are removed first, others are kept")
     p.add_argument("--backend", choices=("local", "docker"), default="local")
-    p.add_argument("--view", action="store_true", help="stream the live run to a Rerun viewer, if one is reachable")
+    p.add_argument("--view", nargs="?", const="native", default=None, choices=("native", "web"),
+                   help="stream the live run to a Rerun viewer, if one is reachable; `--view web`: serve it in "
+                        "Rerun's web viewer and print the URL to open (after the run, until Ctrl-C)")
+    from . import webview
+
+    webview.add_arguments(p, prefix="web-")
     p.add_argument("--listen", default=None, help="router endpoint (default: a free loopback port)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -146,6 +151,7 @@ class LocalRun:
     listen: str | None = None
     progress: bool = True
     view: bool = False
+    view_url: str | None = None  # the viewer to stream to (--view web: the web viewer's proxy)
     run_name: str | None = None
     children: dict[str, Child] = field(default_factory=dict)
     process_stats: dict[str, dict] = field(default_factory=dict)
@@ -368,7 +374,7 @@ class LocalRun:
             with contextlib.suppress(Exception):
                 from . import replay
 
-                self.viewer = replay.stream_live(self.rd, self.session)
+                self.viewer = replay.stream_live(self.rd, self.session, url=self.view_url)
 
     def watch(self) -> None:
         total = self.scenario.ticks
@@ -549,6 +555,22 @@ def clear_earlier_runs(out: Path, planned: list[Path]) -> None:
 
 
 def run(args) -> int:
+    """The runs of the plan; with `--view web`, inside a web viewer that outlives them until Ctrl-C."""
+    if args.view != "web":
+        return _run(args)
+    from . import webview
+
+    with webview.start(bind=args.web_bind, web_port=args.web_port, grpc_port=args.web_grpc_port) as web:
+        print(web.instructions(), file=sys.stderr, flush=True)
+        rc = _run(args, web.sdk_url)
+        if rc == 0 and web.alive:
+            print(f"swarmbed run: done; the web viewer still serves the run at {web.url} (Ctrl-C stops it)",
+                  file=sys.stderr, flush=True)
+            web.serve_until_interrupted()
+        return rc
+
+
+def _run(args, view_url: str | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
     out, runs = plan_runs(args)
     clear_earlier_runs(out, [p for p, _ in runs])
@@ -557,7 +579,7 @@ def run(args) -> int:
 
         rc = 0
         for path, sc in runs:
-            rc = max(rc, deploy.run_scenario_docker(sc, path))
+            rc = max(rc, deploy.run_scenario_docker(sc, path, view=bool(args.view), view_url=view_url))
         return rc
 
     def on_interrupt(_signum, _frame):
@@ -573,7 +595,8 @@ def run(args) -> int:
     for i, (path, sc) in enumerate(runs):
         if len(runs) > 1:
             print(f"[{i + 1}/{len(runs)}] {sc.name} seed {sc.seed}, {len(sc.robot_ids)} robots → {path}", file=sys.stderr)
-        lr = LocalRun(sc, path, listen=args.listen, progress=not args.quiet and sys.stderr.isatty(), view=args.view)
+        lr = LocalRun(sc, path, listen=args.listen, progress=not args.quiet and sys.stderr.isatty(),
+                      view=bool(args.view), view_url=view_url)
         summary = lr.execute()
         line = _one_line(summary)
         print(line, file=sys.stderr if len(runs) > 1 else sys.stdout)

@@ -21,7 +21,8 @@ The per-robot series go in with `send_columns`, a handful of calls per robot, so
 3-D view, a top view, the plots and the event log.
 
 With a display (DISPLAY or WAYLAND_DISPLAY) and no `-o`, it opens the viewer;
-otherwise it writes RUN.rrd next to the log. `stream_live()` is the launcher's
+otherwise it writes RUN.rrd next to the log. With `--web` it writes the .rrd and serves
+it in Rerun's web viewer (`webview`) until Ctrl-C. `stream_live()` is the launcher's
 `--view`: the live run, streamed to a viewer when one is reachable, nothing otherwise.
 """
 
@@ -40,6 +41,7 @@ import numpy as np
 
 from . import mcap_schemas as ms
 from . import wire
+from .errors import UserError
 from .mcap_read import RunLog, read_run
 from .scenario import TICK_S, Scenario
 
@@ -49,6 +51,8 @@ EPILOG = """examples:
   swarmbed replay runs/corridor/run.mcap                 # the viewer, or runs/corridor/run.rrd
   swarmbed replay runs/corridor/run.mcap -o corridor.rrd
   rerun corridor.rrd
+  swarmbed replay runs/corridor --web                    # a browser's viewer: prints the URL (127.0.0.1)
+  swarmbed replay runs/corridor --web --port 8080 --bind 0.0.0.0   # on the network: anyone can watch
 """
 
 APP_ID = "swarmbed"
@@ -422,6 +426,11 @@ def add_arguments(p) -> None:
     p.add_argument("-o", "--output", default=None, help="write this .rrd instead of opening the viewer")
     p.add_argument("--every", type=int, default=1,
                    help="draw the sensor layers (IR links, rays, packets) every N ticks: smaller .rrd for big swarms")
+    p.add_argument("--web", action="store_true",
+                   help="serve the recording in Rerun's web viewer and print the URL to open (until Ctrl-C)")
+    from . import webview
+
+    webview.add_arguments(p)
 
 
 def run(args) -> int:
@@ -431,15 +440,23 @@ def run(args) -> int:
         path = path / "run.mcap"
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such log (expected a run folder or its run.mcap)")
-    spawn = args.output is None and has_display()
+    spawn = args.output is None and has_display() and not args.web
     out = None if spawn else Path(args.output or path.with_suffix(".rrd"))
     stats = replay(path, out, spawn=spawn, every=max(1, args.every))
     where = "the viewer" if spawn else str(out)
     print(
         f"{path} → {where}: {stats.robots} robots, {stats.ticks} ticks, {stats.pose_frames} poses, "
         f"{stats.ir_links} IR links, {stats.packets_drawn} packets, {stats.events} events "
-        f"(read {stats.read_s:.1f} s, built {stats.build_s:.1f} s)"
+        f"(read {stats.read_s:.1f} s, built {stats.build_s:.1f} s)", flush=True,
     )
+    if args.web:
+        from . import webview
+
+        with webview.start(out, bind=args.bind, web_port=args.port, grpc_port=args.grpc_port) as web:
+            print(web.instructions(), flush=True)
+            code = web.serve_until_interrupted()
+            if code is not None:  # the server ended by itself: say so, with what it said
+                raise UserError(f"the web viewer exited {code}:\n{web.log_tail()}")
     return 0
 
 
