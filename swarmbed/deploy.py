@@ -874,6 +874,11 @@ def execute_compose(compose_file: str | Path, run_dir: str | Path | None = None,
     plan = fault_plan(load(rd.scenario))
     driver = None
     viewer = None
+    if view_url is not None:
+        # rerun's import holds the GIL for seconds (4 s at load 17 here): done mid-run, it
+        # starved ContainerFaults' clock callback, the router blocked on that session and
+        # the world's link to it closed (world exit 1 at tick 626 of 1000). Before `up`, it costs nothing.
+        import rerun  # noqa: F401
     phases: dict[str, float] = {}
     t = time.monotonic()
     try:

@@ -556,6 +556,8 @@ def clear_earlier_runs(out: Path, planned: list[Path]) -> None:
 
 def run(args) -> int:
     """The runs of the plan; with `--view web`, inside a web viewer that outlives them until Ctrl-C."""
+    if args.view:
+        import rerun  # noqa: F401  (seconds of GIL: before any run's clock ticks, not while it does)
     if args.view != "web":
         return _run(args)
     from . import webview
