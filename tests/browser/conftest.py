@@ -100,12 +100,16 @@ class Page:
         """The browser's recording (`rrd_contents`) once `ready(contents)` holds; fails after `timeout_s`."""
         deadline = time.monotonic() + timeout_s
         contents: dict[str, dict] = {}
+        pause_s = 1.0
         while time.monotonic() < deadline:
             if self.recording(into) is not None:
                 contents = rrd_contents(into)
                 if ready(contents):
                     return contents
-            time.sleep(1.0)  # polling the page: the data streams in over seconds
+            # polling the page, the data streams in over seconds; each look encodes the whole
+            # recording in the page and decodes it here, so look less often as time goes by
+            time.sleep(min(pause_s, max(0.0, deadline - time.monotonic())))
+            pause_s = min(2 * pause_s, 8.0)
         raise AssertionError(f"the run did not reach the browser in {timeout_s:.0f} s; it holds {sorted(contents)[:20]}")
 
     def screenshot(self, path: Path) -> Path:
