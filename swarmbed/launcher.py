@@ -559,6 +559,8 @@ def run(args) -> int:
     if args.view:
         import rerun  # noqa: F401  (seconds of GIL: before any run's clock ticks, not while it does)
     if args.view != "web":
+        if args.web_port is not None or args.web_grpc_port is not None or args.web_bind != "127.0.0.1":
+            raise ConfigError("--web-port, --web-grpc-port and --web-bind are the web viewer's: add --view web")
         return _run(args)
     from . import webview
 

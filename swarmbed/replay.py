@@ -440,6 +440,8 @@ def run(args) -> int:
         path = path / "run.mcap"
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such log (expected a run folder or its run.mcap)")
+    if not args.web and (args.port is not None or args.grpc_port is not None or args.bind != "127.0.0.1"):
+        raise UserError("--port, --grpc-port and --bind are the web viewer's: add --web")
     spawn = args.output is None and has_display() and not args.web
     out = None if spawn else Path(args.output or path.with_suffix(".rrd"))
     stats = replay(path, out, spawn=spawn, every=max(1, args.every))
