@@ -26,11 +26,12 @@ import os
 import signal
 import socket
 import subprocess
-import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 from urllib.parse import quote
 
 from .errors import UserError
@@ -123,8 +124,8 @@ class WebViewer:
     bind: str
     web_port: int
     grpc_port: int
-    popen: subprocess.Popen
-    log: tempfile._TemporaryFileWrapper = field(repr=False)
+    popen: subprocess.Popen | None  # None only before start() has launched it
+    log: IO[bytes] | None = field(repr=False)  # the server's output (a temporary file)
 
     @property
     def host(self) -> str:
@@ -172,6 +173,8 @@ class WebViewer:
         return "\n".join(lines)
 
     def log_tail(self, lines: int = 12) -> str:
+        if self.log is None:
+            return ""
         try:
             self.log.flush()
             text = Path(self.log.name).read_text(errors="replace")
@@ -181,7 +184,7 @@ class WebViewer:
 
     @property
     def alive(self) -> bool:
-        return self.popen.poll() is None
+        return self.popen is not None and self.popen.poll() is None
 
     def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> None:
         """Until both ports accept connections; an error with the server's output otherwise."""
@@ -205,7 +208,7 @@ class WebViewer:
             raise KeyboardInterrupt
 
         saved = {}
-        if sys.platform != "win32" and _main_thread():
+        if threading.current_thread() is threading.main_thread():  # signals reach only the main thread
             saved = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             while True:
@@ -228,20 +231,15 @@ class WebViewer:
             except subprocess.TimeoutExpired:
                 self.popen.kill()
                 self.popen.wait()
-        with contextlib.suppress(OSError):
-            self.log.close()
+        if self.log is not None:
+            with contextlib.suppress(OSError):
+                self.log.close()
 
     def __enter__(self) -> WebViewer:
         return self
 
     def __exit__(self, *_exc) -> None:
         self.stop()
-
-
-def _main_thread() -> bool:
-    import threading
-
-    return threading.current_thread() is threading.main_thread()
 
 
 def _die_with_parent() -> None:
@@ -261,7 +259,7 @@ def start(rrd: str | Path | None = None, *, bind: str = "127.0.0.1", web_port: i
     argv = [str(rerun_binary())] + ([str(rrd)] if rrd is not None else [])
     argv += ["--serve-web", "--bind", bind, "--port", str(grpc), "--web-viewer-port", str(web)]
     log = tempfile.NamedTemporaryFile(prefix="swarmbed-webview-", suffix=".log")  # noqa: SIM115 (closed by stop)
-    viewer = WebViewer(bind, web, grpc, None, log)  # type: ignore[arg-type]
+    viewer = WebViewer(bind, web, grpc, None, log)
     if not _is_loopback(bind):
         # the gRPC proxy answers pages from localhost by default: allow the page's own origin
         argv += ["--cors-allow-origin", f"http://{viewer.host}:{web}"]
