@@ -875,10 +875,13 @@ def execute_compose(compose_file: str | Path, run_dir: str | Path | None = None,
     driver = None
     viewer = None
     if view_url is not None:
-        # rerun's import holds the GIL for seconds (4 s at load 17 here): done mid-run, it
-        # starved ContainerFaults' clock callback, the router blocked on that session and
-        # the world's link to it closed (world exit 1 at tick 626 of 1000). Before `up`, it costs nothing.
-        import rerun  # noqa: F401
+        # the viewer's side now, the session once the router is published: rerun's import and
+        # set-up hold the GIL for seconds on a busy machine (the import alone 4 s at load 17),
+        # which mid-run would starve ContainerFaults' clock callback, and a session that does
+        # not read stalls the router (congestion control BLOCK); before `up` it costs nothing
+        from . import replay
+
+        viewer = replay.stream_live(rd, None, url=view_url, attach=False)
     phases: dict[str, float] = {}
     t = time.monotonic()
     try:
@@ -897,10 +900,8 @@ def execute_compose(compose_file: str | Path, run_dir: str | Path | None = None,
                               "published on the host: write the file without --no-publish")
         if endpoint is not None:  # the scheduled process faults, and the live ones of `swarmbed fault`
             driver = ContainerFaults(rd, plan, endpoint)
-        if view_url is not None:
-            from . import replay
-
-            viewer = replay.stream_live(rd, None, url=view_url, connect=[endpoint] if endpoint else None)
+        if viewer is not None:
+            viewer = viewer.attach(rd, None, connect=[endpoint] if endpoint else None)
         world = _containers(run=meta["run"], service="world")[0]
         left = max(1.0, deadline - time.monotonic())
         try:

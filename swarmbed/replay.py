@@ -497,6 +497,7 @@ class LiveView:
         self._subs: list = []
         self._session = None
         self.frames = 0
+        self.url = ""
 
     def on_truth(self, msg) -> None:
         import rerun as rr
@@ -529,6 +530,42 @@ class LiveView:
         self.rec.set_time("tick", sequence=msg.tick)
         self.rec.log("events", rr.TextLog(ms.event_text(msg), level=_LEVEL.get(msg.kind, "INFO")))
 
+    def attach(self, rd, session=None, *, connect: list[str] | None = None) -> LiveView | None:
+        """Open the read-only session on the run's router and subscribe (see `stream_live`); None on failure."""
+        from . import bus, credentials
+
+        view, keys = self, self.keys
+        try:
+            for user in ("viewer", "recorder"):
+                secret = Path(rd.secret(user))
+                if secret.exists():
+                    view._session = session = bus.open_session(connect or _endpoints(rd), credentials.load_secret(secret))
+                    break
+            if session is None:
+                log.warning("--view: no session to read the run from")
+                view.close()
+                return None
+
+            def handler(fn, expected):
+                def cb(_key: str, payload: bytes) -> None:
+                    try:
+                        fn(wire.decode(payload, expected))
+                    except Exception as exc:  # a bad frame costs a frame, never the run
+                        log.debug("live view: %s", exc)
+                return cb
+
+            view._subs = [
+                bus.subscribe(session, keys.truth, handler(view.on_truth, wire.Truth)),
+                bus.subscribe(session, keys.events, handler(view.on_event, wire.Event)),
+                bus.subscribe(session, keys.telemetry("*"), handler(view.on_telemetry, wire.Telemetry)),
+            ]
+            log.info("--view: streaming the live run to %s", self.url)
+            return view
+        except Exception as exc:
+            log.warning("--view: live view unavailable (%s); the run goes on without it", exc)
+            self.close()
+            return None
+
     def close(self) -> None:
         for s in self._subs:
             try:
@@ -549,7 +586,8 @@ class LiveView:
             pass
 
 
-def stream_live(rd, session=None, *, url: str | None = None, connect: list[str] | None = None) -> LiveView | None:
+def stream_live(rd, session=None, *, url: str | None = None, connect: list[str] | None = None,
+                attach: bool = True) -> LiveView | None:
     """Stream the live run in run folder `rd` to a Rerun viewer; None (and a warning) if none is reachable.
 
     With a display and no viewer listening, a viewer is spawned. It opens its own
@@ -558,11 +596,12 @@ def stream_live(rd, session=None, *, url: str | None = None, connect: list[str] 
     secret exists; `connect` is the router (default: the endpoint in run.json). Nothing
     here can stop or slow the run: every failure is logged and swallowed, and truth
     frames beyond 10 Hz are dropped. `close()` the view at the end of the run.
+    With `attach=False` only the viewer's side is set up (rerun's work: seconds of GIL on a
+    busy machine); `view.attach(rd, ...)` then reads the run, once its router is known.
     """
     try:
         import rerun as rr
 
-        from . import bus, credentials
         from .scenario import load
 
         url = url or viewer_url()
@@ -587,31 +626,8 @@ def stream_live(rd, session=None, *, url: str | None = None, connect: list[str] 
             rec.log(f"world/robots/{r.id}/body", rr.Cylinders3D(
                 lengths=[air.height_m], radii=[air.radius_m], colors=[_RGBA8.get(r.role, _UNKNOWN_RGBA8)],
                 labels=[f"{r.id} {r.role}"], fill_mode="solid"))
-        for user in ("viewer", "recorder"):
-            secret = Path(rd.secret(user))
-            if secret.exists():
-                view._session = session = bus.open_session(connect or _endpoints(rd), credentials.load_secret(secret))
-                break
-        if session is None:
-            log.warning("--view: no session to read the run from")
-            view.close()
-            return None
-
-        def handler(fn, expected):
-            def cb(_key: str, payload: bytes) -> None:
-                try:
-                    fn(wire.decode(payload, expected))
-                except Exception as exc:  # a bad frame costs a frame, never the run
-                    log.debug("live view: %s", exc)
-            return cb
-
-        view._subs = [
-            bus.subscribe(session, keys.truth, handler(view.on_truth, wire.Truth)),
-            bus.subscribe(session, keys.events, handler(view.on_event, wire.Event)),
-            bus.subscribe(session, keys.telemetry("*"), handler(view.on_telemetry, wire.Telemetry)),
-        ]
-        log.info("--view: streaming the live run to %s", url if viewer_reachable(url) else "a spawned viewer")
-        return view
+        view.url = url
+        return view.attach(rd, session, connect=connect) if attach else view
     except Exception as exc:
         log.warning("--view: live view unavailable (%s); the run goes on without it", exc)
         return None

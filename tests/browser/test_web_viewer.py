@@ -206,10 +206,13 @@ def test_docker_run_view_web_reaches_the_host_browser(page, tmp_path):
         cli.wait_line("still serves", timeout_s=1200)  # the run in containers is over; the viewer stays
         run_name = json.loads((out / "run.json").read_text())["run"]
         page.open_viewer(url)
-        got = page.wait_recording(tmp_path / "docker.rrd",
-                                  lambda c: all(len(c.get(f"/world/robots/{k}", {}).get("ticks", ())) >= 20 for k in (0, 1)))
+
+        def to_the_end(c):  # the run is over: the proxy holds it all, the page gets it in order
+            ticks = [c.get(f"/world/robots/{k}", {}).get("ticks", set()) for k in (0, 1)]
+            return all(len(t) >= 20 and max(t) > 900 for t in ticks)
+
+        got = page.wait_recording(tmp_path / "docker.rrd", to_the_end)  # 1000 ticks, at most 10 frames a second
         assert got["/world/room/walls"]["static"]
-        assert max(got["/world/robots/1"]["ticks"]) > 500  # well into the 1000-tick run, not its first frames
         assert cli.interrupt() == 0
         assert port_free(web_port) and port_free(grpc_port)
     finally:
