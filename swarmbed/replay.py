@@ -28,9 +28,11 @@ it in Rerun's web viewer (`webview`) until Ctrl-C. `stream_live()` is the launch
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
+import queue
 import socket
 import threading
 import time
@@ -484,9 +486,15 @@ def viewer_reachable(url: str, timeout_s: float = 0.3) -> bool:
 class LiveView:
     """Truth, telemetry and events of a live run, forwarded to a Rerun viewer.
 
-    Runs in the Zenoh callback threads, logs at most `max_hz` truth frames a second and
-    drops the rest: the viewer must never slow the run down.
+    The Zenoh callbacks only decode and hand each message to one worker thread through a
+    bounded queue (`offer`), dropping it when the queue is full: a Rerun call can block (a
+    gRPC sink that does not drain: seen with the docker backend at load 15-20, the view
+    stopped at tick 283 of 1000), and a callback that blocks stops the session's reading,
+    so the router, whose puts are congestion control BLOCK, stalls the world behind it.
+    The worker logs at most `max_hz` truth frames a second: the viewer must never slow the run.
     """
+
+    QUEUE = 512  # messages waiting for the worker; beyond, dropped (counted in `dropped`)
 
     def __init__(self, rec, scenario: Scenario, keys: wire.Keys, max_hz: float = 10.0):
         self.rec, self.scenario, self.keys = rec, scenario, keys
@@ -497,7 +505,26 @@ class LiveView:
         self._subs: list = []
         self._session = None
         self.frames = 0
+        self.dropped = 0
         self.url = ""
+        self._queue: queue.Queue = queue.Queue(self.QUEUE)
+        self._worker = threading.Thread(target=self._work, name="live-view", daemon=True)
+        self._worker.start()
+
+    def offer(self, fn, msg) -> None:
+        """From a Zenoh callback: `fn(msg)` later, on the worker; never waits."""
+        try:
+            self._queue.put_nowait((fn, msg))
+        except queue.Full:
+            self.dropped += 1
+
+    def _work(self) -> None:
+        while (item := self._queue.get()) is not None:
+            fn, msg = item
+            try:
+                fn(msg)
+            except Exception as exc:  # a frame the viewer could not take costs that frame
+                log.debug("live view: %s", exc)
 
     def on_truth(self, msg) -> None:
         import rerun as rr
@@ -549,7 +576,7 @@ class LiveView:
             def handler(fn, expected):
                 def cb(_key: str, payload: bytes) -> None:
                     try:
-                        fn(wire.decode(payload, expected))
+                        view.offer(fn, wire.decode(payload, expected))
                     except Exception as exc:  # a bad frame costs a frame, never the run
                         log.debug("live view: %s", exc)
                 return cb
@@ -573,6 +600,9 @@ class LiveView:
             except Exception:  # the session may be gone already
                 pass
         self._subs = []
+        with contextlib.suppress(queue.Full):
+            self._queue.put(None, timeout=1.0)  # the worker ends after what it has
+        self._worker.join(timeout=3.0)
         if self._session is not None:
             try:
                 self._session.close()

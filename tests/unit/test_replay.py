@@ -193,3 +193,39 @@ def test_dropped_packets_mark_the_sender_for_one_tick(replayed):
     assert by_tick[10] == ["range", "range"] and by_tick[11] == []  # senders 0 and 1, cleared next tick
     drops = [t for t in range(TICKS) if t % 25 == 10]  # when the synthetic radio drops
     assert set(by_tick) == set(drops) | {t + 1 for t in drops}
+
+
+def test_the_live_view_never_waits_on_the_viewer():
+    """The Zenoh callbacks only queue: a Rerun call that blocks (a gRPC sink that does not
+    drain, which stalled a docker run's router) costs frames, never the callback's time.
+    A recording stream that blocks on demand stands in for that sink: a real one cannot be
+    made to block at will."""
+    import threading
+
+    from swarmbed import wire
+    from swarmbed.scenario import load
+
+    release = threading.Event()
+
+    class StuckRecording:
+        def set_time(self, *_a, **_k):
+            release.wait(10)
+
+        def log(self, *_a, **_k):
+            release.wait(10)
+
+        def flush(self, **_k):
+            pass
+
+        def disconnect(self):
+            pass
+
+    view = replay.LiveView(StuckRecording(), load("minimal"), wire.Keys("r1"))
+    event = wire.Event(1, 0.02, "world", "took_off", [1], {})
+    t0 = time.monotonic()
+    for _ in range(replay.LiveView.QUEUE + 100):
+        view.offer(view.on_event, event)
+    assert time.monotonic() - t0 < 1.0  # nothing waited on the stuck viewer
+    assert view.dropped >= 99  # the worker holds one, the queue QUEUE; the rest are dropped
+    release.set()
+    view.close()
