@@ -487,10 +487,12 @@ class LiveView:
     """Truth, telemetry and events of a live run, forwarded to a Rerun viewer.
 
     The Zenoh callbacks only decode and hand each message to one worker thread through a
-    bounded queue (`offer`), dropping it when the queue is full: a Rerun call can block (a
-    gRPC sink that does not drain: seen with the docker backend at load 15-20, the view
-    stopped at tick 283 of 1000), and a callback that blocks stops the session's reading,
-    so the router, whose puts are congestion control BLOCK, stalls the world behind it.
+    bounded queue (`offer`), dropping it when the queue is full: a callback that blocks
+    stops the session's reading, and the router, whose puts are congestion control BLOCK,
+    stalls the world behind it. A Rerun call may block (its gRPC sink is bounded), and three
+    of six docker runs with the view on, at load 15-30, lost the world's link to the router
+    ("Unable to push non droppable network message"); that a blocked Rerun call did it is
+    not proven, but the view must not be able to.
     The worker logs at most `max_hz` truth frames a second: the viewer must never slow the run.
     """
 
