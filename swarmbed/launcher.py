@@ -74,7 +74,12 @@ def add_arguments(p):
                    help="the run folder (default runs/<scenario>-<time>); an earlier run there is replaced: "
                         "the files swarmbed wrote for it are removed first, others are kept")
     p.add_argument("--backend", choices=("local", "docker", "swarm"), default="local")
-    p.add_argument("--view", action="store_true", help="stream the live run to a Rerun viewer, if one is reachable")
+    p.add_argument("--view", nargs="?", const="native", default=None, choices=("native", "web"),
+                   help="stream the live run to a Rerun viewer, if one is reachable; `--view web`: serve it in "
+                        "Rerun's web viewer and print the URL to open (after the run, until Ctrl-C)")
+    from . import webview
+
+    webview.add_arguments(p, prefix="web-")
     p.add_argument("--listen", type=cli_types.endpoint, default=None,
                    help="router endpoint (default: a free loopback port)")
     p.add_argument("--max-robots", type=int, default=None, metavar="N",
@@ -188,6 +193,7 @@ class LocalRun:
     listen: str | None = None
     progress: bool = True
     view: bool = False
+    view_url: str | None = None  # the viewer to stream to (--view web: the web viewer's proxy)
     run_name: str | None = None
     floor: bool = False  # agents with no brain (`swarmbed bench --floor`): the messaging floor
     children: dict[str, Child] = field(default_factory=dict)
@@ -484,7 +490,7 @@ class LocalRun:
             with contextlib.suppress(Exception):
                 from . import replay
 
-                self.viewer = replay.stream_live(self.rd, self.session)
+                self.viewer = replay.stream_live(self.rd, self.session, url=self.view_url)
 
     def watch(self) -> None:
         total = self.scenario.ticks
@@ -761,6 +767,26 @@ def clear_earlier_runs(out: Path, planned: list[Path]) -> None:
 
 
 def run(args) -> int:
+    """The runs of the plan; with `--view web`, inside a web viewer that outlives them until Ctrl-C."""
+    if args.view:
+        import rerun  # noqa: F401  (seconds of GIL: before any run's clock ticks, not while it does)
+    if args.view != "web":
+        if args.web_port is not None or args.web_grpc_port is not None or args.web_bind != "127.0.0.1":
+            raise ConfigError("--web-port, --web-grpc-port and --web-bind are the web viewer's: add --view web")
+        return _run(args)
+    from . import webview
+
+    with webview.start(bind=args.web_bind, web_port=args.web_port, grpc_port=args.web_grpc_port) as web:
+        print(web.instructions(), file=sys.stderr, flush=True)
+        rc = _run(args, web.sdk_url)
+        if rc == 0 and web.alive:
+            print(f"swarmbed run: done; the web viewer still serves the run at {web.url} (Ctrl-C stops it)",
+                  file=sys.stderr, flush=True)
+            web.serve_until_interrupted()
+        return rc
+
+
+def _run(args, view_url: str | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
     out, runs = plan_runs(args)
     clear_earlier_runs(out, [p for p, _ in runs])
@@ -770,9 +796,11 @@ def run(args) -> int:
         if any(sc.pack > 1 for _, sc in runs):
             raise ConfigError("--backend docker runs one container per robot: packing (pack > 1) is for local runs")
 
+        if args.view:  # the live view reads robot/*/telemetry: the robots send it there (as LocalRun does)
+            runs = [(p, sc.replace(agent=replace(sc.agent, telemetry_with_cmd=False))) for p, sc in runs]
         rc = 0
         for path, sc in runs:
-            rc = max(rc, deploy.run_scenario_docker(sc, path))
+            rc = max(rc, deploy.run_scenario_docker(sc, path, view=bool(args.view), view_url=view_url))
         return rc
     if args.backend == "swarm":  # a stack on Docker Swarm mode (one zone; `deploy stack --zones` for more)
         from . import stack
@@ -792,7 +820,8 @@ def run(args) -> int:
     for i, (path, sc) in enumerate(runs):
         if len(runs) > 1:
             print(f"[{i + 1}/{len(runs)}] {sc.name} seed {sc.seed}, {len(sc.robot_ids)} robots → {path}", file=sys.stderr)
-        lr = LocalRun(sc, path, listen=args.listen, progress=not args.quiet and sys.stderr.isatty(), view=args.view)
+        lr = LocalRun(sc, path, listen=args.listen, progress=not args.quiet and sys.stderr.isatty(),
+                      view=bool(args.view), view_url=view_url)
         summary = lr.execute()
         line = _one_line(summary)
         print(line, file=sys.stderr if len(runs) > 1 else sys.stdout)

@@ -21,15 +21,18 @@ The per-robot series go in with `send_columns`, a handful of calls per robot, so
 3-D view, a top view, the plots and the event log.
 
 With a display (DISPLAY or WAYLAND_DISPLAY) and no `-o`, it opens the viewer;
-otherwise it writes RUN.rrd next to the log. `stream_live()` is the launcher's
+otherwise it writes RUN.rrd next to the log. With `--web` it writes the .rrd and serves
+it in Rerun's web viewer (`webview`) until Ctrl-C. `stream_live()` is the launcher's
 `--view`: the live run, streamed to a viewer when one is reachable, nothing otherwise.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
+import queue
 import socket
 import threading
 import time
@@ -40,6 +43,7 @@ import numpy as np
 
 from . import mcap_schemas as ms
 from . import wire
+from .errors import UserError
 from .mcap_read import RunLog, read_run
 from .scenario import TICK_S, Scenario
 
@@ -49,6 +53,8 @@ EPILOG = """examples:
   swarmbed replay runs/corridor/run.mcap                 # the viewer, or runs/corridor/run.rrd
   swarmbed replay runs/corridor/run.mcap -o corridor.rrd
   rerun corridor.rrd
+  swarmbed replay runs/corridor --web                    # a browser's viewer: prints the URL (127.0.0.1)
+  swarmbed replay runs/corridor --web --port 8080 --bind 0.0.0.0   # on the network: anyone can watch
 """
 
 APP_ID = "swarmbed"
@@ -422,6 +428,11 @@ def add_arguments(p) -> None:
     p.add_argument("-o", "--output", default=None, help="write this .rrd instead of opening the viewer")
     p.add_argument("--every", type=int, default=1,
                    help="draw the sensor layers (IR links, rays, packets) every N ticks: smaller .rrd for big swarms")
+    p.add_argument("--web", action="store_true",
+                   help="serve the recording in Rerun's web viewer and print the URL to open (until Ctrl-C)")
+    from . import webview
+
+    webview.add_arguments(p)
 
 
 def run(args) -> int:
@@ -431,15 +442,25 @@ def run(args) -> int:
         path = path / "run.mcap"
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such log (expected a run folder or its run.mcap)")
-    spawn = args.output is None and has_display()
+    if not args.web and (args.port is not None or args.grpc_port is not None or args.bind != "127.0.0.1"):
+        raise UserError("--port, --grpc-port and --bind are the web viewer's: add --web")
+    spawn = args.output is None and has_display() and not args.web
     out = None if spawn else Path(args.output or path.with_suffix(".rrd"))
     stats = replay(path, out, spawn=spawn, every=max(1, args.every))
     where = "the viewer" if spawn else str(out)
     print(
         f"{path} → {where}: {stats.robots} robots, {stats.ticks} ticks, {stats.pose_frames} poses, "
         f"{stats.ir_links} IR links, {stats.packets_drawn} packets, {stats.events} events "
-        f"(read {stats.read_s:.1f} s, built {stats.build_s:.1f} s)"
+        f"(read {stats.read_s:.1f} s, built {stats.build_s:.1f} s)", flush=True,
     )
+    if args.web:
+        from . import webview
+
+        with webview.start(out, bind=args.bind, web_port=args.port, grpc_port=args.grpc_port) as web:
+            print(web.instructions(), flush=True)
+            code = web.serve_until_interrupted()
+            if code is not None:  # the server ended by itself: say so, with what it said
+                raise UserError(f"the web viewer exited {code}:\n{web.log_tail()}")
     return 0
 
 
@@ -465,9 +486,17 @@ def viewer_reachable(url: str, timeout_s: float = 0.3) -> bool:
 class LiveView:
     """Truth, telemetry and events of a live run, forwarded to a Rerun viewer.
 
-    Runs in the Zenoh callback threads, logs at most `max_hz` truth frames a second and
-    drops the rest: the viewer must never slow the run down.
+    The Zenoh callbacks only decode and hand each message to one worker thread through a
+    bounded queue (`offer`), dropping it when the queue is full: a callback that blocks
+    stops the session's reading, and the router, whose puts are congestion control BLOCK,
+    stalls the world behind it. A Rerun call may block (its gRPC sink is bounded), and three
+    of six docker runs with the view on, at load 15-30, lost the world's link to the router
+    ("Unable to push non droppable network message"); that a blocked Rerun call did it is
+    not proven, but the view must not be able to.
+    The worker logs at most `max_hz` truth frames a second: the viewer must never slow the run.
     """
+
+    QUEUE = 512  # messages waiting for the worker; beyond, dropped (counted in `dropped`)
 
     def __init__(self, rec, scenario: Scenario, keys: wire.Keys, max_hz: float = 10.0):
         self.rec, self.scenario, self.keys = rec, scenario, keys
@@ -478,6 +507,26 @@ class LiveView:
         self._subs: list = []
         self._session = None
         self.frames = 0
+        self.dropped = 0
+        self.url = ""
+        self._queue: queue.Queue = queue.Queue(self.QUEUE)
+        self._worker = threading.Thread(target=self._work, name="live-view", daemon=True)
+        self._worker.start()
+
+    def offer(self, fn, msg) -> None:
+        """From a Zenoh callback: `fn(msg)` later, on the worker; never waits."""
+        try:
+            self._queue.put_nowait((fn, msg))
+        except queue.Full:
+            self.dropped += 1
+
+    def _work(self) -> None:
+        while (item := self._queue.get()) is not None:
+            fn, msg = item
+            try:
+                fn(msg)
+            except Exception as exc:  # a frame the viewer could not take costs that frame
+                log.debug("live view: %s", exc)
 
     def on_truth(self, msg) -> None:
         import rerun as rr
@@ -510,6 +559,42 @@ class LiveView:
         self.rec.set_time("tick", sequence=msg.tick)
         self.rec.log("events", rr.TextLog(ms.event_text(msg), level=_LEVEL.get(msg.kind, "INFO")))
 
+    def attach(self, rd, session=None, *, connect: list[str] | None = None) -> LiveView | None:
+        """Open the read-only session on the run's router and subscribe (see `stream_live`); None on failure."""
+        from . import bus, credentials
+
+        view, keys = self, self.keys
+        try:
+            for user in ("viewer", "recorder"):
+                secret = Path(rd.secret(user))
+                if secret.exists():
+                    view._session = session = bus.open_session(connect or _endpoints(rd), credentials.load_secret(secret))
+                    break
+            if session is None:
+                log.warning("--view: no session to read the run from")
+                view.close()
+                return None
+
+            def handler(fn, expected):
+                def cb(_key: str, payload: bytes) -> None:
+                    try:
+                        view.offer(fn, wire.decode(payload, expected))
+                    except Exception as exc:  # a bad frame costs a frame, never the run
+                        log.debug("live view: %s", exc)
+                return cb
+
+            view._subs = [
+                bus.subscribe(session, keys.truth, handler(view.on_truth, wire.Truth)),
+                bus.subscribe(session, keys.events, handler(view.on_event, wire.Event)),
+                bus.subscribe(session, keys.telemetry("*"), handler(view.on_telemetry, wire.Telemetry)),
+            ]
+            log.info("--view: streaming the live run to %s", self.url)
+            return view
+        except Exception as exc:
+            log.warning("--view: live view unavailable (%s); the run goes on without it", exc)
+            self.close()
+            return None
+
     def close(self) -> None:
         for s in self._subs:
             try:
@@ -517,6 +602,9 @@ class LiveView:
             except Exception:  # the session may be gone already
                 pass
         self._subs = []
+        with contextlib.suppress(queue.Full):
+            self._queue.put(None, timeout=1.0)  # the worker ends after what it has
+        self._worker.join(timeout=3.0)
         if self._session is not None:
             try:
                 self._session.close()
@@ -530,7 +618,8 @@ class LiveView:
             pass
 
 
-def stream_live(rd, session=None, *, url: str | None = None, connect: list[str] | None = None) -> LiveView | None:
+def stream_live(rd, session=None, *, url: str | None = None, connect: list[str] | None = None,
+                attach: bool = True) -> LiveView | None:
     """Stream the live run in run folder `rd` to a Rerun viewer; None (and a warning) if none is reachable.
 
     With a display and no viewer listening, a viewer is spawned. It opens its own
@@ -539,11 +628,12 @@ def stream_live(rd, session=None, *, url: str | None = None, connect: list[str] 
     secret exists; `connect` is the router (default: the endpoint in run.json). Nothing
     here can stop or slow the run: every failure is logged and swallowed, and truth
     frames beyond 10 Hz are dropped. `close()` the view at the end of the run.
+    With `attach=False` only the viewer's side is set up (rerun's work: seconds of GIL on a
+    busy machine); `view.attach(rd, ...)` then reads the run, once its router is known.
     """
     try:
         import rerun as rr
 
-        from . import bus, credentials
         from .scenario import load
 
         url = url or viewer_url()
@@ -568,31 +658,8 @@ def stream_live(rd, session=None, *, url: str | None = None, connect: list[str] 
             rec.log(f"world/robots/{r.id}/body", rr.Cylinders3D(
                 lengths=[air.height_m], radii=[air.radius_m], colors=[_RGBA8.get(r.role, _UNKNOWN_RGBA8)],
                 labels=[f"{r.id} {r.role}"], fill_mode="solid"))
-        for user in ("viewer", "recorder"):
-            secret = Path(rd.secret(user))
-            if secret.exists():
-                view._session = session = bus.open_session(connect or _endpoints(rd), credentials.load_secret(secret))
-                break
-        if session is None:
-            log.warning("--view: no session to read the run from")
-            view.close()
-            return None
-
-        def handler(fn, expected):
-            def cb(_key: str, payload: bytes) -> None:
-                try:
-                    fn(wire.decode(payload, expected))
-                except Exception as exc:  # a bad frame costs a frame, never the run
-                    log.debug("live view: %s", exc)
-            return cb
-
-        view._subs = [
-            bus.subscribe(session, keys.truth, handler(view.on_truth, wire.Truth)),
-            bus.subscribe(session, keys.events, handler(view.on_event, wire.Event)),
-            bus.subscribe(session, keys.telemetry("*"), handler(view.on_telemetry, wire.Telemetry)),
-        ]
-        log.info("--view: streaming the live run to %s", url if viewer_reachable(url) else "a spawned viewer")
-        return view
+        view.url = url
+        return view.attach(rd, session, connect=connect) if attach else view
     except Exception as exc:
         log.warning("--view: live view unavailable (%s); the run goes on without it", exc)
         return None
