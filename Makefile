@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= runs/demo
 
-.PHONY: demo test lint bench clean venv lock
+.PHONY: demo test fast check lint bench clean venv lock
 
 venv: $(STAMP)
 
@@ -24,7 +24,12 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
-lint: $(STAMP)
+# Everyday feedback: the unit tests (the pure cores, the wire, the files swarmbed writes), ~2-3 min.
+fast: $(STAMP)
+	$(BIN)/python -m pytest -q -x tests/unit
+
+# The lint CI runs before the tests.
+check lint: $(STAMP)
 	$(BIN)/ruff check .
 
 bench: $(STAMP)
