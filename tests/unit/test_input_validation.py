@@ -108,10 +108,17 @@ def test_shipped_scenarios_place_every_robot_in_the_room(name):
 
 
 def test_generated_explorers_that_spill_out_of_the_room_are_refused():
+    # more than the room holds: the cluster runs out of it along its rows
     sc = launcher.resolve(load("minimal"), robots=100)
-    with pytest.raises(ConfigError, match="do not fit in the room"):
+    with pytest.raises(ConfigError, match="runs out of the room.*cluster_columns"):
         launcher.check_generated_placement(sc)
     launcher.check_generated_placement(launcher.resolve(load("minimal"), robots=3))
+
+
+def test_a_large_cluster_leaves_out_the_slots_past_the_walls_and_grows_longer():
+    sc = launcher.resolve(load("hall"), robots=200)  # 28 of them stood outside the hall's walls once
+    assert placement_problems(sc.all_robots, sc.room, sc.world.airframe.radius_m) == []
+    assert len(sc.all_robots) == 200
 
 
 def test_the_swarm_size_limit_follows_memory_and_cores():
