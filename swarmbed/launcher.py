@@ -741,7 +741,7 @@ def plan_runs(args) -> tuple[Path, list[tuple[Path, Scenario]]]:
                 path = point / f"trial-{t + 1:02d}" if args.trials > 1 else point
                 check_out(path)
                 if getattr(args, "backend", "local") == "local":
-                    check_swarm_size(len(sc.robot_ids), getattr(args, "max_robots", None))
+                    check_swarm_size(len(sc.robots) + sc.swarm.explorers, getattr(args, "max_robots", None))
                 check_generated_placement(sc)
                 runs.append((path, sc))
     if getattr(args, "backend", "local") == "local" and getattr(args, "listen", None):

@@ -260,9 +260,9 @@ class Scenario:
             y = cy + (col - (cols - 1) / 2) * s
             if not (bx0 + margin <= x <= bx1 - margin):
                 if x > bx1 - margin:
-                    raise ConfigError(f"{self.name}: the cluster of {n} explorers runs out of the room at x = "
-                                      f"{x:.1f} m; run fewer robots, or set [swarm] cluster_columns, "
-                                      "cluster_spacing_m or cluster_offset_m so that it fits")
+                    raise ConfigError(f"{self.name}: {n} generated explorers do not fit in the room (their "
+                                      f"cluster runs out of it at x = {x:.1f} m); run fewer robots, or set [swarm] "
+                                      "cluster_columns, cluster_spacing_m or cluster_offset_m so that it fits")
                 continue
             if not by0 + margin <= y <= by1 - margin:
                 continue

@@ -110,7 +110,7 @@ def test_shipped_scenarios_place_every_robot_in_the_room(name):
 def test_generated_explorers_that_spill_out_of_the_room_are_refused():
     # more than the room holds: the cluster runs out of it along its rows
     sc = launcher.resolve(load("minimal"), robots=100)
-    with pytest.raises(ConfigError, match="runs out of the room.*cluster_columns"):
+    with pytest.raises(ConfigError, match="do not fit in the room.*runs out of it.*cluster_columns"):
         launcher.check_generated_placement(sc)
     launcher.check_generated_placement(launcher.resolve(load("minimal"), robots=3))
 
