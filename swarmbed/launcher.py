@@ -562,12 +562,7 @@ class LocalRun:
                 self.session.close()
         router = self.children.get("router")
         if router and router.alive:
-            router.popen.send_signal(signal.SIGTERM)
-            try:
-                router.popen.wait(STOP_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                router.popen.kill()
-                router.popen.wait()
+            shutdown.terminate(router.popen, STOP_TIMEOUT_S)
 
     def sample_processes(self) -> dict[str, dict]:
         """CPU seconds and RSS of every child still running (the world reports its own at exit)."""

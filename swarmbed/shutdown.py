@@ -24,6 +24,7 @@ from __future__ import annotations
 import os
 import select
 import signal
+import subprocess
 
 SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
@@ -73,3 +74,13 @@ def on_signals(stop: Stop | None = None, signals=SIGNALS) -> Stop:
     # pipe too, from whichever thread it runs on
     signal.set_wakeup_fd(stop._w, warn_on_full_buffer=False)
     return stop
+
+
+def terminate(popen, timeout_s: float) -> None:
+    """Stop a child process: SIGTERM, and SIGKILL if it is not gone within `timeout_s`."""
+    popen.send_signal(signal.SIGTERM)
+    try:
+        popen.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        popen.kill()
+        popen.wait()

@@ -35,6 +35,7 @@ from typing import IO
 from urllib.parse import quote
 
 from .errors import UserError
+from .shutdown import terminate
 
 DEFAULT_WEB_PORT = 9090  # Rerun's own default for the page
 DEFAULT_GRPC_PORT = 9877  # not 9876: that is where a native viewer listens (`--view`)
@@ -225,12 +226,7 @@ class WebViewer:
     def stop(self) -> None:
         """SIGTERM, then SIGKILL after STOP_TIMEOUT_S."""
         if self.alive:
-            self.popen.send_signal(signal.SIGTERM)
-            try:
-                self.popen.wait(STOP_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                self.popen.kill()
-                self.popen.wait()
+            terminate(self.popen, STOP_TIMEOUT_S)
         if self.log is not None:
             with contextlib.suppress(OSError):
                 self.log.close()
