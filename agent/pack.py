@@ -34,7 +34,7 @@ from swarmbed.outbox import Outbox
 from swarmbed.scenario import Scenario, agent_view
 
 from .brain import Brain
-from .process import RX_WAIT_S, WORLD_SILENT_S, send_decision
+from .process import RX_WAIT_S, failsafe_telemetry, send_decision, watch_world
 
 log = logging.getLogger("swarmbed.agent")
 
@@ -228,20 +228,14 @@ class PackProcess:
             os.set_blocking(self.control_fd, False)
             loop.add_reader(self.control_fd, self._read_faults, [])
         self._thread.start()
-        while not stop.is_set():
-            try:
-                await asyncio.wait_for(stop.wait(), WORLD_SILENT_S)
-            except TimeoutError:
-                if self.steps and time.monotonic() - self.last_frame_s > WORLD_SILENT_S:
-                    self._failsafe_telemetry()
+        await watch_world(stop, self)
 
     def _failsafe_telemetry(self) -> None:
         with self.cond:
             robots = list(self.robots.values())
         for r in robots:
             if not r.frozen:
-                self.outbox.send(r.out_keys[2], wire.Telemetry(
-                    r.k, r.last_tick, 0, "failsafe", -1, [], -1, -1, -1, {"world_silent_s": WORLD_SILENT_S}))
+                self.outbox.send(r.out_keys[2], failsafe_telemetry(r.k, r.last_tick))
 
     def close(self) -> None:
         with self.cond:

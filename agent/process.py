@@ -177,18 +177,10 @@ class AgentProcess:
         loop = asyncio.get_running_loop()
         self._on_failure = lambda: loop.call_soon_threadsafe(stop.set)
         self.start()
-        while not stop.is_set():
-            try:
-                await asyncio.wait_for(stop.wait(), WORLD_SILENT_S)
-            except TimeoutError:
-                if self.steps and time.monotonic() - self.last_frame_s > WORLD_SILENT_S:
-                    self._failsafe_telemetry()
+        await watch_world(stop, self)
 
     def _failsafe_telemetry(self) -> None:
-        self.outbox.send(
-            self._key_tel,
-            wire.Telemetry(self.k, self.last_tick, 0, "failsafe", -1, [], -1, -1, -1, {"world_silent_s": WORLD_SILENT_S}),
-        )
+        self.outbox.send(self._key_tel, failsafe_telemetry(self.k, self.last_tick))
 
     def close(self) -> None:
         self._frames.undeclare()  # the control thread's recv() returns None
@@ -225,3 +217,19 @@ def run(args) -> int:
     who = f"robot-{args.id}" if args.ids is None else f"pack-{','.join(map(str, args.ids))}"
     logging.basicConfig(level=logging.WARNING, format=f"%(asctime)s {who} %(levelname)s %(message)s")
     return asyncio.run(_main(args))
+
+
+async def watch_world(stop: asyncio.Event, agent) -> None:
+    """Until `stop`: whenever the world has been silent for WORLD_SILENT_S after `agent` stepped
+    at least once, `agent._failsafe_telemetry()` reports it (one robot, or every robot of a pack)."""
+    while not stop.is_set():
+        try:
+            await asyncio.wait_for(stop.wait(), WORLD_SILENT_S)
+        except TimeoutError:
+            if agent.steps and time.monotonic() - agent.last_frame_s > WORLD_SILENT_S:
+                agent._failsafe_telemetry()
+
+
+def failsafe_telemetry(k: int, last_tick: int) -> wire.Telemetry:
+    """Robot k's report that the world fell silent after `last_tick` (its firmware flies the fail-safe)."""
+    return wire.Telemetry(k, last_tick, 0, "failsafe", -1, [], -1, -1, -1, {"world_silent_s": WORLD_SILENT_S})
