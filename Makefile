@@ -28,9 +28,10 @@ test: $(STAMP)
 fast: $(STAMP)
 	$(BIN)/python -m pytest -q -x tests/unit
 
-# The lint CI runs before the tests.
+# What CI checks before the tests: lint, and the layers (import-linter, pyproject.toml).
 check lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports
 
 bench: $(STAMP)
 	$(BIN)/swarmbed bench --robots 10,50,100,200 --json runs/bench.json

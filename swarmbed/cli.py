@@ -10,22 +10,22 @@ import argparse
 import importlib
 import sys
 
-from .errors import UserError
+from swarmbed.core.errors import UserError
 
 # verb -> (module, one-line help)
 VERBS: dict[str, tuple[str, str]] = {
-    "run": ("swarmbed.launcher", "run a scenario locally as OS processes (router, world, radio, recorder, N agents)"),
-    "report": ("swarmbed.report", "metrics and plots of a run folder or a folder of trials"),
-    "replay": ("swarmbed.replay", "turn a run's MCAP log into a Rerun recording (or open the viewer)"),
-    "bench": ("swarmbed.bench", "the scaling benchmark: real-time factor, latency, CPU and memory against N"),
-    "scenario": ("swarmbed.floorplan", "generate scenarios: office floors drawn from a seed"),
-    "deploy": ("swarmbed.deploy", "container image, compose files and cluster manifests"),
-    "fault": ("swarmbed.faults", "inject a fault into a live run"),
-    "router": ("swarmbed.router", "the Zenoh router of a run, with authentication and the access-control list"),
-    "world": ("world_server.process", "the world server: physics, sensors, clock; the only ground truth"),
-    "radio": ("radio_emulator.process", "the radio emulator: decides who hears each packet"),
-    "agent": ("agent.process", "one robot: its own asyncio process, only its own sensors and radio"),
-    "record": ("swarmbed.recorder", "the recorder: writes every message of a run to OUT/run.mcap"),
+    "run": ("swarmbed.tools.launcher", "run a scenario locally as OS processes (router, world, radio, recorder, N agents)"),
+    "report": ("swarmbed.tools.report", "metrics and plots of a run folder or a folder of trials"),
+    "replay": ("swarmbed.tools.replay", "turn a run's MCAP log into a Rerun recording (or open the viewer)"),
+    "bench": ("swarmbed.tools.bench", "the scaling benchmark: real-time factor, latency, CPU and memory against N"),
+    "scenario": ("swarmbed.tools.floorplan", "generate scenarios: office floors drawn from a seed"),
+    "deploy": ("swarmbed.tools.deploy", "container image, compose files and cluster manifests"),
+    "fault": ("swarmbed.tools.faults", "inject a fault into a live run"),
+    "router": ("swarmbed.tools.router", "the Zenoh router of a run, with authentication and the access-control list"),
+    "world": ("swarmbed.world.process", "the world server: physics, sensors, clock; the only ground truth"),
+    "radio": ("swarmbed.radio.process", "the radio emulator: decides who hears each packet"),
+    "agent": ("swarmbed.agent.process", "one robot: its own asyncio process, only its own sensors and radio"),
+    "record": ("swarmbed.tools.recorder", "the recorder: writes every message of a run to OUT/run.mcap"),
 }
 
 # What a user can fix: cli.main prints these as `swarmbed VERB: error: ...` and exits 2;
@@ -39,19 +39,6 @@ EPILOG = """examples:
   swarmbed replay runs/corridor/run.mcap -o runs/corridor/run.rrd
   swarmbed bench --robots 10,50,100 --clock lockstep --duration 10 --json runs/bench.json
 """
-
-
-def add_process_arguments(p: argparse.ArgumentParser, *, out: bool = False) -> None:
-    """The flags every process of a run takes (the launcher and the compose files pass them)."""
-    p.add_argument("--scenario", required=True, help="the run's resolved scenario.toml")
-    p.add_argument("--run", required=True, help="the run's name: the <run> of every key expression")
-    p.add_argument(
-        "--connect", action="append", default=[], metavar="ENDPOINT",
-        help="Zenoh router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)",
-    )
-    p.add_argument("--secret", required=True, help="JSON file with this process's user and password")
-    if out:
-        p.add_argument("--out", required=True, help="the run folder")
 
 
 def build_parser() -> argparse.ArgumentParser:

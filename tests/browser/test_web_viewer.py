@@ -18,7 +18,7 @@ from urllib.parse import unquote
 import psutil
 import pytest
 
-from swarmbed.mcap_read import read_run
+from swarmbed.tools.mcap_read import read_run
 
 ROOT = Path(__file__).resolve().parents[2]
 SWARMBED = [sys.executable, "-m", "swarmbed.cli"]

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from swarmbed import deploy
+from swarmbed.tools import deploy
 
 
 def _docker_ok() -> bool:

@@ -18,8 +18,8 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
-from swarmbed import deploy
-from swarmbed.scenario import load
+from swarmbed.core.scenario import load
+from swarmbed.tools import deploy
 
 
 @pytest.fixture
@@ -71,7 +71,7 @@ def _assert_valid_mcap(path, robots):
     """A finalised MCAP (summary, indexes) with the clock and every robot in it, and every
     message readable back through its index (a record the recorder failed to write once left
     an index entry pointing into nothing: `mcap.exceptions.RecordLengthLimitExceeded`)."""
-    from swarmbed.mcap_read import read_run
+    from swarmbed.tools.mcap_read import read_run
 
     with open(path, "rb") as f:
         reader = make_reader(f)
@@ -160,7 +160,7 @@ class ClockWatch:
         self.session = None
 
     def wait_tick(self, tick: int, timeout_s: float) -> bool:
-        from swarmbed import bus, credentials, wire
+        from swarmbed.core import bus, credentials, wire
 
         deadline = time.monotonic() + timeout_s
         while self.session is None:  # run_compose publishes the endpoint once the router is up
@@ -176,7 +176,7 @@ class ClockWatch:
             return self.cond.wait_for(lambda: self.tick >= tick, max(0.0, deadline - time.monotonic()))
 
     def _on_clock(self, _key, payload):
-        from swarmbed import wire
+        from swarmbed.core import wire
 
         clock = wire.decode(payload, wire.Clock)
         with self.cond:
@@ -198,8 +198,8 @@ def test_container_faults_scheduled_and_live(compose_run):
     scenario's schedule, and a live `swarmbed fault kill` from the host: each done to the
     robot's container, each an event in the log in the shape the local launcher logs it, the
     run carried to its end, and the robot still paused then stopped cleanly (thawed first)."""
-    from swarmbed.mcap_read import read_run
-    from swarmbed.scenario import Fault
+    from swarmbed.core.scenario import Fault
+    from swarmbed.tools.mcap_read import read_run
 
     base = load("minimal").with_robot_count(5)
     frozen, restarted, killed, paused = [r.id for r in base.all_robots if r.role == "explorer"][:4]
@@ -280,7 +280,7 @@ def test_live_container_faults_carry_the_runs_tick_and_their_duration(compose_ru
     at the tick the run had reached (the host's command logged tick 0 when no clock reached
     it while it acted, as when the clock stands still), each end an event with `active` 0,
     and the robots fly to the end."""
-    from swarmbed.mcap_read import read_run
+    from swarmbed.tools.mcap_read import read_run
 
     base = load("minimal").with_robot_count(6)
     frozen, paused, stalled, restarted = [r.id for r in base.all_robots if r.role == "explorer"][:4]
@@ -368,10 +368,10 @@ def test_twelve_robot_containers_three_beacons_killed_and_refilled(tmp_path, ima
     refilled 12.0, 21.1 and 35.4 s after, 0.6-0.8 m from the dead beacons (they still hang
     there). The third cannot come much sooner: the launch interval is 10 s. Hence 50 s, and three.
     """
-    from swarmbed import wire
-    from swarmbed.inprocess import run_inprocess
-    from swarmbed.mcap_read import read_run
-    from swarmbed.scenario import Fault
+    from swarmbed.core import wire
+    from swarmbed.core.scenario import Fault
+    from swarmbed.tools.inprocess import run_inprocess
+    from swarmbed.tools.mcap_read import read_run
 
     base = load("hall").with_robot_count(12)
     ahead = run_inprocess(base, ticks=45 * 50)

@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from swarmbed import deploy
+from swarmbed.tools import deploy
 
 VERBS = ("router", "world", "radio", "agent", "record")
 

@@ -23,8 +23,8 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
-from swarmbed import deploy, stack
-from swarmbed.scenario import Fault, load
+from swarmbed.core.scenario import Fault, load
+from swarmbed.tools import deploy, stack
 
 DIGESTS = Path(__file__).resolve().parent.parent / "scenarios" / "digests.json"
 
@@ -138,7 +138,7 @@ def test_docker_reads_the_stack_file_and_ignores_nothing(swarm_run):
 
 def _assert_valid_mcap(path, robots) -> dict[str, int]:
     """A finalised MCAP (summary, indexes), every message readable, the clock and each robot in it."""
-    from swarmbed.mcap_read import read_run
+    from swarmbed.tools.mcap_read import read_run
 
     with open(path, "rb") as f:
         reader = make_reader(f)
@@ -203,9 +203,9 @@ def test_two_zone_hall_on_an_existing_swarm_refills_a_killed_beacon(existing_swa
     When the beacon perches comes from the same scenario stepped in-process (the lockstep
     run is the in-process run, bit for bit); in-process, with 8 robots launched 6 s apart,
     the first two perch at 10.4 s and 16.4 s, the third at 29.4 s."""
-    from swarmbed import wire
-    from swarmbed.inprocess import run_inprocess
-    from swarmbed.mcap_read import read_run
+    from swarmbed.core import wire
+    from swarmbed.tools.inprocess import run_inprocess
+    from swarmbed.tools.mcap_read import read_run
 
     base = load("hall_kills").replace(faults=()).with_robot_count(8)
     ahead = run_inprocess(base, ticks=30 * 50)
@@ -256,8 +256,8 @@ def test_robot_tasks_frozen_restarted_and_killed(swarm_run):
     thawed after 1.5 s of wall time) and a restart (the task's container killed, a new task)
     from the scenario's schedule, and a live `swarmbed fault kill` from the host through the
     run's relay; each an event in the log in the launcher's shape, the run carried to its end."""
-    from swarmbed import bus, credentials, wire
-    from swarmbed.mcap_read import read_run
+    from swarmbed.core import bus, credentials, wire
+    from swarmbed.tools.mcap_read import read_run
 
     base = load("minimal").with_robot_count(5)
     frozen, restarted, killed = [r.id for r in base.all_robots if r.role == "explorer"][:3]

@@ -29,8 +29,8 @@ from pathlib import Path
 import psutil
 import pytest
 
-from swarmbed import bus, credentials
-from swarmbed.scenario import load
+from swarmbed.core import bus, credentials
+from swarmbed.core.scenario import load
 
 ROOT = Path(__file__).resolve().parents[2]
 READY_TIMEOUT_S = 30.0  # two shared cores and other engineers' tests: generous, but bounded

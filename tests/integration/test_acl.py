@@ -14,10 +14,10 @@ import time
 
 import pytest
 
-from swarmbed import bus, credentials, wire
-from swarmbed import router as router_mod
-from swarmbed.scenario import load
-from swarmbed.wire import Keys
+from swarmbed.core import bus, credentials, wire
+from swarmbed.core.scenario import load
+from swarmbed.core.wire import Keys
+from swarmbed.tools import router as router_mod
 
 ROBOT, OTHER = 1, 0  # the minimal scenario's explorer and base
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from swarmbed.bench import FIELDS, KINDS
+from swarmbed.tools.bench import FIELDS, KINDS
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -61,7 +61,7 @@ def test_the_agents_frame_subscription_keeps_the_newest_frame_and_lets_its_reade
 
     import zenoh
 
-    from swarmbed import bus
+    from swarmbed.core import bus
 
     bus.init_log()
     conf = {"mode": "peer", "scouting": bus.no_scouting(), "listen": {"endpoints": []}}

@@ -12,7 +12,7 @@ import threading
 
 import zenoh
 
-from swarmbed import bus, wire
+from swarmbed.core import bus, wire
 
 KEYS = wire.Keys("t")
 

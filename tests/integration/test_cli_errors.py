@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from swarmbed import bus, wire
-from swarmbed.scenario import load
+from swarmbed.core import bus, wire
+from swarmbed.core.scenario import load
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from swarmbed import wire
-from swarmbed.mcap_read import read_run
+from swarmbed.core import wire
+from swarmbed.tools.mcap_read import read_run
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -22,9 +22,11 @@ import numpy as np
 import psutil
 import pytest
 
-from swarmbed import bus, cli, credentials, faults, rundir, wire
-from swarmbed.mcap_read import read_run
-from swarmbed.scenario import loads
+from swarmbed import cli
+from swarmbed.core import bus, credentials, faults, wire
+from swarmbed.core.scenario import loads
+from swarmbed.tools import rundir
+from swarmbed.tools.mcap_read import read_run
 
 ROOT = Path(__file__).resolve().parents[2]
 S = wire.RobotState

@@ -21,8 +21,9 @@ from pathlib import Path
 import psutil
 import pytest
 
-from swarmbed import bus, credentials, launcher, wire
-from swarmbed.scenario import load
+from swarmbed.core import bus, credentials, wire
+from swarmbed.core.scenario import load
+from swarmbed.tools import launcher
 
 HOSTILE, OTHER = 1, 0
 DURATION_S = 4.0

@@ -11,9 +11,9 @@ import pytest
 from conftest import RouterProcess, free_port, make_run_dir
 from test_faults import PROCESS, S, at, events, run_scenario
 
-from swarmbed import bus
-from swarmbed.mcap_read import read_run
-from swarmbed.wire import Keys
+from swarmbed.core import bus
+from swarmbed.core.wire import Keys
+from swarmbed.tools.mcap_read import read_run
 
 PACK_ROBOTS = """
 name = "pack_acl"
@@ -45,7 +45,7 @@ def packed_router(packed_dir):
 
 def test_a_packs_user_hears_and_speaks_for_its_robots_only(packed_router, inbox_factory, warm_up):
     endpoint, rd = packed_router
-    from swarmbed import credentials
+    from swarmbed.core import credentials
 
     def session(user):
         return bus.open_session([endpoint], credentials.load_secret(rd.secret(user)))

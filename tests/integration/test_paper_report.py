@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from swarmbed import paper_metrics
+from swarmbed.tools import paper_metrics
 
 ROOT = Path(__file__).resolve().parents[2]
 PNG = b"\x89PNG\r\n\x1a\n"

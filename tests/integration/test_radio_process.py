@@ -12,8 +12,9 @@ import time
 
 import pytest
 
-from swarmbed import bus, credentials, rundir, scenario, wire
-from swarmbed.launcher import free_port
+from swarmbed.core import bus, credentials, scenario, wire
+from swarmbed.tools import rundir
+from swarmbed.tools.launcher import free_port
 
 LINE = """
 name = "radio_line"

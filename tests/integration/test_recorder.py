@@ -19,9 +19,10 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from swarmbed import bus, credentials, mcap_read, replay, wire
-from swarmbed.outbox import Outbox
-from swarmbed.scenario import TICK_S
+from swarmbed.core import bus, credentials, wire
+from swarmbed.core.outbox import Outbox
+from swarmbed.core.scenario import TICK_S
+from swarmbed.tools import mcap_read, replay
 
 ROOT = Path(__file__).resolve().parents[2]
 READY_S = 30.0

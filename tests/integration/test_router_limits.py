@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import json
 
-from swarmbed import bus
-from swarmbed import router as router_mod
-from swarmbed.wire import Keys
+from swarmbed.core import bus
+from swarmbed.core.wire import Keys
+from swarmbed.tools import router as router_mod
 
 ROBOT, OTHER = 1, 0  # the minimal scenario's explorer and base
 
@@ -35,7 +35,7 @@ def test_oversized_cmd_and_telemetry_are_dropped_at_the_router(router, open_as, 
 
 def test_the_generated_config_limits_every_robot_key_by_size(router):
     _endpoint, run, rd = router
-    from swarmbed.scenario import load
+    from swarmbed.core.scenario import load
 
     sc = load(rd.scenario)
     cfg = router_mod.router_config(sc, run, json.loads(rd.credentials.read_text()), rd.path / "d.txt")

@@ -13,9 +13,9 @@ import threading
 import pytest
 import zenoh
 
-from swarmbed import bus, credentials, wire
-from swarmbed import router as router_mod
-from swarmbed.wire import Keys
+from swarmbed.core import bus, credentials, wire
+from swarmbed.core.wire import Keys
+from swarmbed.tools import router as router_mod
 
 NEAR, FAR = 0, 1  # robot 0 on router A with the world, robot 1 on router B
 

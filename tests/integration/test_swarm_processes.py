@@ -16,7 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from swarmbed import mcap_read, scenario, wire
+from swarmbed.core import scenario, wire
+from swarmbed.tools import mcap_read
 
 ROOT = Path(__file__).resolve().parents[2]
 

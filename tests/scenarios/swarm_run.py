@@ -1,18 +1,18 @@
 """`Run`: one swarm scenario stepped in-process, with the scenario's kills applied at their tick.
 
 The same pure core and the same data flow as a distributed lockstep run: `Run` is
-`swarmbed.inprocess.Lockstep` (every robot's sense frame and the packets due at tick n,
+`swarmbed.tools.inprocess.Lockstep` (every robot's sense frame and the packets due at tick n,
 every brain's step, the packets gated by the radio channel for delivery at n + 1, the
 world steps) with the hooks the scenario tests need: stop as soon as the answer is
 known, and kill a robot mid-run (`World.remove`, its brain no longer stepped,
 its radio silent) as the `kill` fault does — by hand (`kill`) or from the scenario's
-`[[faults]]` schedule (`swarmbed.faults.schedule`: the world server takes a scheduled
+`[[faults]]` schedule (`swarmbed.core.faults.schedule`: the world server takes a scheduled
 kill's robot out at exactly its tick, before that tick's sense frames, and so does this).
 
 Coverage is the report's: free floor in line of sight within the scenario's radius of a
-perched beacon or the base (`swarmbed.summary.judge`: a killed beacon is DEAD, not
+perched beacon or the base (`swarmbed.tools.summary.judge`: a killed beacon is DEAD, not
 perched, and counts no more), sampled every second (`seen` accumulates it). Holes and
-refills are the summary's too (`swarmbed.summary.refilled`): a hole is a robot lost while
+refills are the summary's too (`swarmbed.tools.summary.refilled`): a hole is a robot lost while
 perched, refilled by the first perch within half the beacon spacing after the loss.
 """
 
@@ -22,10 +22,11 @@ import dataclasses
 
 import numpy as np
 
-from swarmbed import faults, scenario, summary, wire
-from swarmbed.coverage import CoverageMap
-from swarmbed.inprocess import Lockstep, Tick
-from swarmbed.scenario import TICK_HZ
+from swarmbed.core import faults, scenario, wire
+from swarmbed.core.scenario import TICK_HZ
+from swarmbed.tools import summary
+from swarmbed.tools.coverage import CoverageMap
+from swarmbed.tools.inprocess import Lockstep, Tick
 
 PERCHED = int(wire.RobotState.PERCHED)
 DEAD = int(wire.RobotState.DEAD)

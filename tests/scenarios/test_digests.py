@@ -20,8 +20,8 @@ from pathlib import Path
 
 import pytest
 
-from swarmbed import scenario
-from swarmbed.inprocess import run_inprocess
+from swarmbed.core import scenario
+from swarmbed.tools.inprocess import run_inprocess
 
 TABLE = Path(__file__).with_name("digests.json")
 SHIPPED = sorted(Path(scenario.SCENARIO_DIR).glob("*.toml"))

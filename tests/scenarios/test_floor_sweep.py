@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import json
 
-from swarmbed import floor_sweep, floorplan
 from swarmbed.cli import main
+from swarmbed.tools import floor_sweep, floorplan
 
 
 def test_a_short_run_on_a_generated_floor_measures_what_happened():

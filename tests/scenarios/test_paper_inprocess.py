@@ -1,6 +1,6 @@
 """The paper's experiment (Sect. IV-V), 15 trials in-process: every figure within its band.
 
-Seeds 1..15 of `scenarios/paper_corridor.toml`, each stepped by `swarmbed.inprocess`
+Seeds 1..15 of `scenarios/paper_corridor.toml`, each stepped by `swarmbed.tools.inprocess`
 (the world, one brain per robot, the radio channel: the data flow of a lockstep run
 without the messaging) until the explorer has perched. The bands are these: ±35 %
 of the paper's value, ±0.1 m for the mean lateral offset, p > 0.05 for the switching
@@ -16,9 +16,9 @@ import sys
 
 import pytest
 
-from swarmbed import paper_metrics as pm
-from swarmbed import scenario, wire
-from swarmbed.inprocess import Lockstep, run_inprocess
+from swarmbed.core import scenario, wire
+from swarmbed.tools import paper_metrics as pm
+from swarmbed.tools.inprocess import Lockstep, run_inprocess
 
 SEEDS = range(1, 16)
 

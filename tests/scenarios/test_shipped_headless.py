@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarmbed import scenario, wire
-from swarmbed.inprocess import run_inprocess
+from swarmbed.core import scenario, wire
+from swarmbed.tools.inprocess import run_inprocess
 
 SHIPPED = sorted(Path(scenario.SCENARIO_DIR).glob("*.toml"))
 

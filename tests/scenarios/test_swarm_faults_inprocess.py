@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 from swarm_run import DEAD, FLYING, PERCHED, Run
 
-from swarmbed import faults, scenario, wire
-from swarmbed.scenario import TICK_HZ
+from swarmbed.core import faults, scenario, wire
+from swarmbed.core.scenario import TICK_HZ
 
 LANDED = int(wire.RobotState.LANDED)
 

@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 from swarm_run import PERCHED, Run, with_swarm
 
-from swarmbed import scenario
-from swarmbed.coverage import lattice_score
-from swarmbed.scenario import Room, Target
+from swarmbed.core import scenario
+from swarmbed.core.scenario import Room, Target
+from swarmbed.tools.coverage import lattice_score
 
 
 @pytest.mark.timeout(600)

@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 
-from agent.beacon_selection import Sighting, select_reference
+from swarmbed.agent.beacon_selection import Sighting, select_reference
 
 KW = dict(switch_margin_m=0.3, max_elevation_rad=1.0)
 FORWARD = np.array([1.0, 0.0])

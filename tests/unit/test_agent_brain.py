@@ -4,9 +4,9 @@ import math
 
 import pytest
 
-from agent import packets as pk
-from agent.brain import Brain
-from swarmbed import scenario, wire
+from swarmbed.agent import packets as pk
+from swarmbed.agent.brain import Brain
+from swarmbed.core import scenario, wire
 
 PAPER = scenario.load("paper_corridor")  # base 0 at x = 0, ceiling beacon 1 at x = 6, explorer 2 at x = 0.7
 

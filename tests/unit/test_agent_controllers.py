@@ -5,12 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from agent.altitude_control import AltitudeController
-from agent.flight import combine, to_body
-from agent.obstacle_avoidance import AvoidanceController, potential_vector
-from agent.params import AltitudeGains, AvoidanceGains, YawGains
-from agent.yaw_control import YawController
-from swarmbed import scenario
+from swarmbed.agent.altitude_control import AltitudeController
+from swarmbed.agent.flight import combine, to_body
+from swarmbed.agent.obstacle_avoidance import AvoidanceController, potential_vector
+from swarmbed.agent.yaw_control import YawController
+from swarmbed.core import scenario
+from swarmbed.core.agent_params import AltitudeGains, AvoidanceGains, YawGains
 
 TS = 0.02
 

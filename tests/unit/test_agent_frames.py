@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from agent.frames import (
+from swarmbed.agent.frames import (
     beacon_in_explorer,
     body_tilt_from_accel,
     delta_rad,

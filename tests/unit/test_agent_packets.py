@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from agent import packets as pk
+from swarmbed.agent import packets as pk
 
 ALL = [
     pk.NavRequest(),

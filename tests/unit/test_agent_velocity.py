@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from agent.params import VelocityGains
-from agent.velocity_control import IncrementalPid, PositionFilter, VelocityController
+from swarmbed.agent.velocity_control import IncrementalPid, PositionFilter, VelocityController
+from swarmbed.core.agent_params import VelocityGains
 
 TS = 0.02
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from agent.params import WaypointGains
-from agent.waypoints import WaypointController, subdivide
+from swarmbed.agent.waypoints import WaypointController, subdivide
+from swarmbed.core.agent_params import WaypointGains
 
 TS = 0.02
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from swarmbed import bench
+from swarmbed.tools import bench
 
 
 def test_cost_per_robot_tick_sums_the_agents_and_ignores_unknown_processes():
@@ -44,7 +44,7 @@ def test_the_plot_is_a_png(tmp_path):
 
 
 def test_a_sample_missing_processes_of_the_first_does_not_close_the_window():
-    from swarmbed.bench import _covers
+    from swarmbed.tools.bench import _covers
 
     first = {"world": 1.0, "robot-0": 0.5}
     assert _covers({"world": 2.0, "robot-0": 0.9, "router": 0.1}, first)

@@ -9,11 +9,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from radio_emulator.gate import gate
-from radio_emulator.params import Loss, RadioParams
-from swarmbed import geometry
-from swarmbed.geometry import walls_crossed
-from swarmbed.wire import Medium
+from swarmbed.core import geometry
+from swarmbed.core.geometry import walls_crossed
+from swarmbed.core.radio_params import Loss, RadioParams
+from swarmbed.core.wire import Medium
+from swarmbed.radio.gate import gate
 
 
 @pytest.mark.parametrize("rays", [3, 40, 2500])  # both sides of the broadcast threshold (rays × walls)
@@ -88,7 +88,7 @@ def test_the_gate_keeps_the_precedence_of_its_reasons():
 
 def _true_ranges_every_ray(xy, yaw, rays_k, max_range_m, observers, pairs, radius_m):
     """The body part of proximity.true_ranges as it was: every pair against every ray."""
-    from world_server.proximity import body_angles_rad
+    from swarmbed.world.proximity import body_angles_rad
 
     obs = np.asarray(observers)
     d = np.full((len(obs), rays_k), float(max_range_m))
@@ -110,7 +110,7 @@ def _true_ranges_every_ray(xy, yaw, rays_k, max_range_m, observers, pairs, radiu
 
 @pytest.mark.parametrize("rays_k", [1, 3, 8, 32])
 def test_proximity_tests_only_the_rays_that_can_hit_and_finds_what_every_ray_finds(rays_k):
-    from world_server.proximity import true_ranges
+    from swarmbed.world.proximity import true_ranges
 
     for seed in range(60):
         rng = np.random.default_rng(seed)
@@ -127,7 +127,7 @@ def test_proximity_tests_only_the_rays_that_can_hit_and_finds_what_every_ray_fin
 
 
 def test_occlusion_matches_the_shared_geometry_on_both_paths(monkeypatch):
-    from swarmbed.geometry import _BROADCAST_TESTS, line_of_sight
+    from swarmbed.core.geometry import _BROADCAST_TESTS, line_of_sight
 
     monkeypatch.setattr(geometry, "_BROADCAST_TESTS", 0)  # the wall-at-a-time path for the small cases too
     for lines in (50, 5000):

@@ -6,7 +6,7 @@ import argparse
 
 import pytest
 
-from swarmbed import cli_types as t
+from swarmbed.tools import cli_types as t
 
 
 @pytest.mark.parametrize(

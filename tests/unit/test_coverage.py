@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from swarmbed import coverage
-from swarmbed.scenario import Room
+from swarmbed.core.scenario import Room
+from swarmbed.tools import coverage
 
 SQUARE_10 = ((0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0))
 

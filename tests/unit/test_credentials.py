@@ -7,10 +7,11 @@ import stat
 
 import pytest
 
-from swarmbed import credentials, router, wire
-from swarmbed.credentials import CredentialsError, Secret
-from swarmbed.scenario import load
-from swarmbed.wire import Keys
+from swarmbed.core import credentials, wire
+from swarmbed.core.credentials import CredentialsError, Secret
+from swarmbed.core.scenario import load
+from swarmbed.core.wire import Keys
+from swarmbed.tools import router
 
 
 @pytest.fixture

@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from swarmbed import deploy, rundir
 from swarmbed.cli import main
-from swarmbed.scenario import load
+from swarmbed.core.scenario import load
+from swarmbed.tools import deploy, rundir
 
 
 @pytest.fixture
@@ -303,16 +303,16 @@ def test_image_pins_come_from_the_lock(tmp_path):
     with pytest.raises(deploy.DeployError, match="no pin for scipy.*make lock"):
         deploy.locked_pins(["scipy==1.17.1"], lock)
     # the shipped lock names every runtime dependency of the image
-    shipped = Path(deploy.__file__).resolve().parents[1] / "constraints.txt"
+    shipped = Path(deploy.__file__).resolve().parents[2] / "constraints.txt"
     image = deploy.runtime_requirements(leave_out=deploy.IMAGE_LEAVES_OUT)
     assert deploy.locked_pins(image, shipped) == image  # and this venv was installed from it
 
 
 def test_fault_plan_is_the_launchers(tmp_path):
     """Containers lose the same robots at the same ticks as local processes do: one schedule."""
-    from swarmbed import faults
-    from swarmbed.launcher import LocalRun
-    from swarmbed.scenario import Fault
+    from swarmbed.core import faults
+    from swarmbed.core.scenario import Fault
+    from swarmbed.tools.launcher import LocalRun
 
     sc = load("minimal").with_robot_count(6).replace(faults=(
         Fault(time_s=1.0, kind="kill", robots=(1,)),
@@ -354,7 +354,7 @@ def test_the_wheel_ships_every_module_and_scenario_and_finds_them_installed(tmp_
     modules = {p.relative_to(src).as_posix() for top in PACKAGES for p in (src / top).rglob("*.py")}
     assert modules - built == set()  # pyproject.toml lists the packages: a new one must be added there
 
-    probe = ("import swarmbed, swarmbed.scenario as s; print(swarmbed.__file__); print(s.SCENARIO_DIR); "
+    probe = ("import swarmbed, swarmbed.core.scenario as s; print(swarmbed.__file__); print(s.SCENARIO_DIR); "
              "print(s.load('hall').name, len(s.load('paper_corridor.toml').robots))")
     run = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, capture_output=True, text=True, timeout=120,
                          env={**os.environ, "PYTHONPATH": str(lib)})

@@ -1,4 +1,4 @@
-"""The fault schedule (swarmbed.faults) and the summary's account of faults (swarmbed.summary): pure."""
+"""The fault schedule (swarmbed.core.faults) and the summary's account of faults (swarmbed.tools.summary): pure."""
 
 from __future__ import annotations
 
@@ -9,12 +9,13 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from swarmbed import faults, wire
-from swarmbed.errors import UserError
-from swarmbed.mcap_read import EventRecord
-from swarmbed.scenario import Fault, RobotSpec, Scenario, Swarm
-from swarmbed.schema import ConfigError
-from swarmbed.summary import fault_report, refilled
+from swarmbed.core import faults, wire
+from swarmbed.core.errors import UserError
+from swarmbed.core.scenario import Fault, RobotSpec, Scenario, Swarm
+from swarmbed.core.schema import ConfigError
+from swarmbed.tools import faults as fault_cli
+from swarmbed.tools.mcap_read import EventRecord
+from swarmbed.tools.summary import fault_report, refilled
 
 BASE = RobotSpec(id=0, role="base")
 
@@ -123,20 +124,20 @@ def test_the_event_detail_has_one_shape_for_every_owner():
 def _args(kind: str, *options: str) -> argparse.Namespace:
     """`swarmbed fault KIND OPTIONS... --run x`, parsed by the verb's own parser."""
     p = argparse.ArgumentParser()
-    faults.add_arguments(p)
+    fault_cli.add_arguments(p)
     return p.parse_args([kind, *options, "--run", "x", "--wait", "0"])
 
 
 def test_a_live_order_carries_an_id_and_what_its_owner_needs():
-    c = faults.control_message(_args("partition", "--groups", "0,1/2", "--duration", "2"))
+    c = fault_cli.control_message(_args("partition", "--groups", "0,1/2", "--duration", "2"))
     assert c.robots == [0, 1, 2] and faults.control_groups(c) == [[0, 1], [2]]
     assert faults.control_duration_ticks(c) == 100 and len(str(c.params["id"])) == 8
-    a = faults.control_message(_args("area_blackout", "--area", "0,1,2,3"))
+    a = fault_cli.control_message(_args("area_blackout", "--area", "0,1,2,3"))
     assert faults.control_area(a) == (0.0, 1.0, 2.0, 3.0) and faults.control_duration_ticks(a) is None
-    s = faults.control_message(_args("sensor_failure", "--robots", "4", "--sensor", "ir", "--corrupt"))
+    s = fault_cli.control_message(_args("sensor_failure", "--robots", "4", "--sensor", "ir", "--corrupt"))
     assert (s.params["sensor"], s.params["corrupt"], s.params["active"]) == ("ir", 1, 1)
     assert wire.decode(wire.encode(s), wire.Control) == s
-    assert faults.control_message(_args("kill", "--robots", "1")).params["id"] != faults.control_message(
+    assert fault_cli.control_message(_args("kill", "--robots", "1")).params["id"] != fault_cli.control_message(
         _args("kill", "--robots", "1")).params["id"]
 
 
@@ -152,7 +153,7 @@ def test_a_live_order_carries_an_id_and_what_its_owner_needs():
 )
 def test_a_bad_live_order_is_refused_before_it_is_sent(kind, options, says):
     with pytest.raises(UserError, match=says):
-        faults.control_message(_args(kind, *options))
+        fault_cli.control_message(_args(kind, *options))
 
 
 @pytest.mark.parametrize(
@@ -184,8 +185,8 @@ def test_a_malformed_option_is_an_argparse_error(kind, options):
 )
 def test_a_live_process_fault_is_done_now_and_undone_after_its_duration(kind, duration, now, later):
     """The steps either launcher (processes, containers) takes for `swarmbed fault KIND`."""
-    c = faults.control_message(_args(kind, "--robots", "3,4", *(["--duration", str(duration)] if duration else [])))
-    f = faults.LiveProcessFault.of(wire.decode(wire.encode(c), wire.Control))
+    c = fault_cli.control_message(_args(kind, "--robots", "3,4", *(["--duration", str(duration)] if duration else [])))
+    f = fault_cli.LiveProcessFault.of(wire.decode(wire.encode(c), wire.Control))
     assert (f.robots, f.now, f.later, f.duration_s) == ((3, 4), now, later, duration)
     start = faults.detail(kind, **f.start_detail())
     assert start["live"] == 1 and start["active"] == int(kind != "thaw") and start["control_id"] == c.params["id"]
@@ -196,7 +197,7 @@ def test_a_live_process_fault_is_done_now_and_undone_after_its_duration(kind, du
 
 def test_only_process_faults_are_the_launchers():
     with pytest.raises(ValueError, match="not a process fault"):
-        faults.LiveProcessFault.of(faults.control_message(_args("radio_blackout", "--robots", "1")))
+        fault_cli.LiveProcessFault.of(fault_cli.control_message(_args("radio_blackout", "--robots", "1")))
 
 
 # -- the summary: faults, losses, restarts, holes ----------------------------------------
@@ -269,16 +270,16 @@ def test_no_faults_no_holes():
 
 def test_pop_due_takes_out_what_is_due_and_leaves_the_rest_in_order():
     def step(due, action):
-        return faults.Later(due, action, [1], "freeze" if action == "thaw" else "restart", {})
+        return fault_cli.Later(due, action, [1], "freeze" if action == "thaw" else "restart", {})
 
     later = [step(3.0, "thaw"), step(1.0, "respawn"), step(2.0, "thaw"), step(5.0, "respawn")]
-    assert faults.pop_due(later, 2.0) == [step(1.0, "respawn"), step(2.0, "thaw")]
+    assert fault_cli.pop_due(later, 2.0) == [step(1.0, "respawn"), step(2.0, "thaw")]
     assert later == [step(3.0, "thaw"), step(5.0, "respawn")]
-    assert faults.pop_due(later, 0.5) == [] and len(later) == 2
+    assert fault_cli.pop_due(later, 0.5) == [] and len(later) == 2
 
 
 def test_a_live_freeze_thaws_later_and_a_live_kill_has_nothing_later():
-    freeze = faults.LiveProcessFault("freeze", (2, 3), "c1", 1.5)
-    assert freeze.later_step([3], 10.0) == faults.Later(11.5, "thaw", [3], "freeze", freeze.end_detail())
-    assert faults.LiveProcessFault("kill", (2,), "c2", None).later_step([2], 10.0) is None
-    assert faults.LiveProcessFault("restart", (2,), "c3", None).later_step([2], 10.0) is None  # back at once
+    freeze = fault_cli.LiveProcessFault("freeze", (2, 3), "c1", 1.5)
+    assert freeze.later_step([3], 10.0) == fault_cli.Later(11.5, "thaw", [3], "freeze", freeze.end_detail())
+    assert fault_cli.LiveProcessFault("kill", (2,), "c2", None).later_step([2], 10.0) is None
+    assert fault_cli.LiveProcessFault("restart", (2,), "c3", None).later_step([2], 10.0) is None  # back at once

@@ -7,9 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from swarmbed import floorplan, geometry, scenario
 from swarmbed.cli import main
-from swarmbed.errors import UserError
+from swarmbed.core import geometry, scenario
+from swarmbed.core.errors import UserError
+from swarmbed.tools import floorplan
 
 SEEDS = range(1, 41)
 

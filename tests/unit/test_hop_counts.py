@@ -1,6 +1,6 @@
 """Hop-count gradients (Sect. III-B, Fig. 4 top) on small graphs, to the exact values."""
 
-from agent.hop_counts import (
+from swarmbed.agent.hop_counts import (
     FLAG_BASE,
     FLAG_EDGE,
     FLAG_LEAVING,
@@ -9,7 +9,7 @@ from agent.hop_counts import (
     HopPacket,
     downhill,
 )
-from agent.params import SwarmParams
+from swarmbed.core.agent_params import SwarmParams
 
 P = SwarmParams(rh_max=8, fwd_max=20, silent_neighbour_s=3.0)
 PERIOD_S = 0.2  # hop_period_ticks = 10 at 50 Hz

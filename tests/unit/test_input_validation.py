@@ -8,9 +8,9 @@ import math
 
 import pytest
 
-from swarmbed import cli_types, launcher
-from swarmbed.scenario import load, loads, placement_problems
-from swarmbed.schema import ConfigError
+from swarmbed.core.scenario import load, loads, placement_problems
+from swarmbed.core.schema import ConfigError
+from swarmbed.tools import cli_types, launcher
 
 
 @pytest.mark.parametrize("text", ["-5", "-1", str(2**63), "x", "1.5"])

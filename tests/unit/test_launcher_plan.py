@@ -6,7 +6,7 @@ import argparse
 
 import pytest
 
-from swarmbed import launcher
+from swarmbed.tools import launcher
 
 
 def parse(*argv: str) -> argparse.Namespace:

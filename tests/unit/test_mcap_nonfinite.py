@@ -6,9 +6,10 @@ JSON has no NaN: the recorder writes such floats as null; the reader gives them 
 import math
 import sys
 
-from swarmbed import mcap_read, wire
-from swarmbed.recorder import Recorder
-from swarmbed.scenario import load
+from swarmbed.core import wire
+from swarmbed.core.scenario import load
+from swarmbed.tools import mcap_read
+from swarmbed.tools.recorder import Recorder
 
 T0_NS = 1_800_000_000_000_000_000
 

@@ -8,12 +8,13 @@ import io
 import msgspec
 import pytest
 
-from swarmbed import credentials, router, wire
-from swarmbed.mcap_read import iter_messages
-from swarmbed.recorder import Recorder
-from swarmbed.scenario import load
-from swarmbed.schema import ConfigError
-from swarmbed.wire import Keys
+from swarmbed.core import credentials, wire
+from swarmbed.core.scenario import load
+from swarmbed.core.schema import ConfigError
+from swarmbed.core.wire import Keys
+from swarmbed.tools import router
+from swarmbed.tools.mcap_read import iter_messages
+from swarmbed.tools.recorder import Recorder
 
 
 def hall(n: int, pack: int):
@@ -59,7 +60,7 @@ def test_the_router_config_of_a_packed_run_has_a_policy_per_pack():
 
 
 def test_the_command_line_pack_is_applied_and_checked():
-    from swarmbed.launcher import resolve
+    from swarmbed.tools.launcher import resolve
 
     assert resolve(load("hall"), robots=6, pack=4).packs() == ((0, 1, 2, 3), (4, 5))
     with pytest.raises(ConfigError, match="--pack 0"):

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from swarmbed import paper_metrics as pm
+from swarmbed.tools import paper_metrics as pm
 
 DT = 0.02
 

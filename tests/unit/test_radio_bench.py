@@ -1,6 +1,6 @@
-"""The radio throughput benchmark runs and its numbers add up (radio_emulator.bench)."""
+"""The radio throughput benchmark runs and its numbers add up (swarmbed.radio.bench)."""
 
-from radio_emulator.bench import bench_radio, hall
+from swarmbed.radio.bench import bench_radio, hall
 
 
 def test_hall_places_every_robot_inside_the_outline():

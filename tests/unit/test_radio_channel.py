@@ -1,13 +1,13 @@
-"""The stateful channel: timing, budget, faults, addressing, determinism (radio_emulator.channel)."""
+"""The stateful channel: timing, budget, faults, addressing, determinism (swarmbed.radio.channel)."""
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from radio_emulator.channel import Channel
-from radio_emulator.params import Loss, RadioParams
-from swarmbed import wire
+from swarmbed.core import wire
+from swarmbed.core.radio_params import Loss, RadioParams
+from swarmbed.radio.channel import Channel
 
 RADIO, IR, ALL = wire.Medium.RADIO, wire.Medium.IR, wire.BROADCAST
 

@@ -1,6 +1,7 @@
-"""The pure gate: packet-level admission and per-link reasons (radio_emulator.gate)."""
+"""The pure gate: packet-level admission and per-link reasons (swarmbed.radio.gate)."""
 
 import ast
+import importlib
 import math
 from pathlib import Path
 
@@ -9,14 +10,14 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from radio_emulator.gate import COUNTED, Reason, admit, gate, offered
-from radio_emulator.loss import make_loss
-from radio_emulator.params import Loss, RadioParams
-from swarmbed.scenario import ConfigError, loads
-from swarmbed.wire import Medium
+from swarmbed.core.radio_params import Loss, RadioParams
+from swarmbed.core.scenario import ConfigError, loads
+from swarmbed.core.wire import Medium
+from swarmbed.radio.gate import COUNTED, Reason, admit, gate, offered
+from swarmbed.radio.loss import make_loss
 
 P = RadioParams()
-CORE = ("params", "propagation", "loss", "gate", "channel")
+CORE = ("swarmbed.core.radio_params", "swarmbed.radio.propagation", "swarmbed.radio.loss", "swarmbed.radio.gate", "swarmbed.radio.channel")
 
 
 def one_link(**over):
@@ -114,7 +115,7 @@ def test_counter_names_are_the_documented_ones():
 
 @pytest.mark.parametrize("module", CORE)
 def test_core_imports_no_middleware_clock_or_global_randomness(module):
-    src = (Path(__file__).resolve().parents[2] / "radio_emulator" / f"{module}.py").read_text()
+    src = Path(importlib.import_module(module).__file__).read_text()
     names = set()
     for node in ast.walk(ast.parse(src)):
         if isinstance(node, ast.Import):

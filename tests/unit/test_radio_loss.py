@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from radio_emulator.channel import Channel
-from radio_emulator.loss import GilbertElliott, make_loss
-from radio_emulator.params import Loss, RadioParams
-from swarmbed import wire
+from swarmbed.core import wire
+from swarmbed.core.radio_params import Loss, RadioParams
+from swarmbed.radio.channel import Channel
+from swarmbed.radio.loss import GilbertElliott, make_loss
 
 N_RX = 200  # receivers around one sender, all within range
 TICKS = 400

@@ -1,13 +1,13 @@
-"""Propagation per medium: ranges, walls, distance-dependent loss (radio_emulator.propagation)."""
+"""Propagation per medium: ranges, walls, distance-dependent loss (swarmbed.radio.propagation)."""
 
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from radio_emulator import propagation as pr
-from radio_emulator.params import Loss, RadioParams
-from swarmbed.wire import Medium
+from swarmbed.core.radio_params import Loss, RadioParams
+from swarmbed.core.wire import Medium
+from swarmbed.radio import propagation as pr
 
 P = RadioParams(radio_range_m=15.0, radio_wall_factor=0.5, ir_range_m=7.0)
 WALL_AT_X5 = np.array([[5.0, -10.0, 5.0, 10.0]])
@@ -59,7 +59,7 @@ def test_link_geometry_is_symmetric_between_senders():
     _, n = pr.link_geometry(xyz, senders, walls, reach_m=50.0)
     assert (n == n.T).all()
     # and the mirrored half agrees with a direct computation
-    from swarmbed.geometry import walls_crossed
+    from swarmbed.core.geometry import walls_crossed
 
     i, j = np.triu_indices(40, 1)
     assert (n[j, i] == walls_crossed(xyz[j, :2], xyz[i, :2], walls)).all()

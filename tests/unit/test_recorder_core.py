@@ -24,10 +24,11 @@ from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from swarmbed import mcap_read, wire
-from swarmbed import mcap_schemas as ms
-from swarmbed.recorder import KeyStats, Recorder
-from swarmbed.scenario import TICK_S, load
+from swarmbed.core import mcap_schemas as ms
+from swarmbed.core import wire
+from swarmbed.core.scenario import TICK_S, load
+from swarmbed.tools import mcap_read
+from swarmbed.tools.recorder import KeyStats, Recorder
 
 T0_NS = 1_800_000_000_000_000_000
 VERSIONS = {"swarmbed": "test", "zenoh": "none", "python": sys.version.split()[0]}
@@ -305,8 +306,8 @@ def test_sigkill_loses_at_most_the_last_chunk(tmp_path):
 import os, signal, sys
 sys.path.insert(0, {str(Path(__file__).parent)!r})
 from test_recorder_core import synthetic_messages, VERSIONS, T0_NS
-from swarmbed.recorder import Recorder
-from swarmbed.scenario import load
+from swarmbed.tools.recorder import Recorder
+from swarmbed.core.scenario import load
 sc = load("minimal").with_robot_count(4)
 msgs, _ = synthetic_messages("synth", 4, 400)
 f = open({str(path)!r}, "wb")
@@ -364,7 +365,7 @@ def test_not_an_mcap_file_says_so(tmp_path):
 
 def test_a_log_from_another_version_still_gives_its_room(tmp_path):
     """A field renamed since the run was recorded: the viewer still gets the room and the robots."""
-    from swarmbed.schema import ConfigError
+    from swarmbed.core.schema import ConfigError
 
     scenario = load("paper_corridor")
     old_toml = scenario.to_toml() + "\n[agent.renamed_since]\nsome_gain = 1.0\n"

@@ -7,10 +7,11 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from swarmbed import mcap_read, wire
-from swarmbed import mcap_schemas as ms
-from swarmbed.recorder import SEQ_JUMP_MAX, Recorder
-from swarmbed.scenario import load
+from swarmbed.core import mcap_schemas as ms
+from swarmbed.core import wire
+from swarmbed.core.scenario import load
+from swarmbed.tools import mcap_read
+from swarmbed.tools.recorder import SEQ_JUMP_MAX, Recorder
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_recorder_core import T0_NS, VERSIONS, synthetic_messages  # noqa: E402

@@ -15,7 +15,8 @@ import pytest
 from mcap.reader import make_reader
 from rerun.chunk import RrdReader
 
-from swarmbed import cli, replay
+from swarmbed import cli
+from swarmbed.tools import replay
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_recorder_core import synthetic_run  # noqa: E402
@@ -141,7 +142,7 @@ def test_cli_replay_writes_the_rrd(tmp_path, monkeypatch):
 
 
 def test_stream_live_without_a_viewer_does_nothing(tmp_path, monkeypatch):
-    from swarmbed.scenario import load
+    from swarmbed.core.scenario import load
 
     (tmp_path / "scenario.toml").write_text(load("minimal").to_toml())
     rd = types.SimpleNamespace(path=tmp_path, run="r1", scenario=tmp_path / "scenario.toml",
@@ -158,8 +159,8 @@ def test_run_view_without_a_viewer_warns_the_user(tmp_path, monkeypatch, caplog)
     warnings and up), naming the viewer's address and the replay to run afterwards."""
     import logging
 
-    from swarmbed import rundir
-    from swarmbed.scenario import load
+    from swarmbed.core.scenario import load
+    from swarmbed.tools import rundir
 
     rd = rundir.prepare(load("minimal"), tmp_path / "run")
     monkeypatch.delenv("DISPLAY", raising=False)
@@ -167,7 +168,7 @@ def test_run_view_without_a_viewer_warns_the_user(tmp_path, monkeypatch, caplog)
     caplog.set_level(logging.WARNING)
     url = "rerun+http://127.0.0.1:9/proxy"
     assert replay.stream_live(rd, None, url=url) is None
-    (rec,) = [r for r in caplog.records if r.name == "swarmbed.replay"]
+    (rec,) = [r for r in caplog.records if r.name == "swarmbed.tools.replay"]
     assert rec.levelno == logging.WARNING
     assert "not streaming" in rec.getMessage() and url in rec.getMessage()
     assert f"swarmbed replay {rd.path / 'run.mcap'}" in rec.getMessage()
@@ -202,8 +203,8 @@ def test_the_live_view_never_waits_on_the_viewer():
     made to block at will."""
     import threading
 
-    from swarmbed import wire
-    from swarmbed.scenario import load
+    from swarmbed.core import wire
+    from swarmbed.core.scenario import load
 
     release = threading.Event()
 

@@ -3,8 +3,9 @@ and nothing of the user's."""
 
 from __future__ import annotations
 
-from swarmbed import credentials, rundir
-from swarmbed.scenario import load
+from swarmbed.core import credentials
+from swarmbed.core.scenario import load
+from swarmbed.tools import rundir
 
 EARLIER = [  # what an earlier run, its replay and its report left (names as they write them)
     "run.mcap", "summary.json", "run.rrd", "metrics.json", "report.md", "fig6_trajectories.png",

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
-from swarmbed import scenario as sc
-from swarmbed.schema import ConfigError
+from swarmbed.core import scenario as sc
+from swarmbed.core.schema import ConfigError
 
 SHIPPED = sorted(Path(sc.SCENARIO_DIR).glob("*.toml"))
 

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from agent import sectors
-from agent.params import SwarmParams
-from agent.sectors import BEACON, EMPTY, EXPLORED, OBSTACLE
+from swarmbed.agent import sectors
+from swarmbed.agent.sectors import BEACON, EMPTY, EXPLORED, OBSTACLE
+from swarmbed.core.agent_params import SwarmParams
 
 P = SwarmParams()
 DEG = math.pi / 180

@@ -1,4 +1,4 @@
-"""swarmbed.shutdown: a burst of SIGTERM/SIGINT stops a waiting process, never deadlocks it.
+"""swarmbed.core.shutdown: a burst of SIGTERM/SIGINT stops a waiting process, never deadlocks it.
 
 The old pattern, `signal.signal(sig, lambda *_: event.set())` on a `threading.Event`, hangs
 this child for good (the handler waits for the Event's lock, held by the main thread it
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from swarmbed import shutdown
+from swarmbed.core import shutdown
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -25,7 +25,7 @@ REPO = Path(__file__).resolve().parents[2]
 # in short waits, so that the rest of the burst lands while the main thread is inside wait()
 CHILD = """
 import sys, time
-from swarmbed import shutdown
+from swarmbed.core import shutdown
 stop = shutdown.on_signals()
 print("ready", flush=True)
 stop.wait()

@@ -16,10 +16,9 @@ import math
 import numpy as np
 import pytest
 
-from agent import sectors
-from agent.hop_counts import FLAG_EDGE, FLAG_LEAVING, UNKNOWN, HopPacket
-from agent.params import SwarmParams
-from agent.swarm import (
+from swarmbed.agent import sectors
+from swarmbed.agent.hop_counts import FLAG_EDGE, FLAG_LEAVING, UNKNOWN, HopPacket
+from swarmbed.agent.swarm import (
     EXPAND,
     HOLD,
     PASS,
@@ -28,8 +27,10 @@ from agent.swarm import (
     launch_time_s,
     mask_robots,
 )
-from swarmbed import coverage, geometry, wire
-from swarmbed.scenario import Room
+from swarmbed.core import geometry, wire
+from swarmbed.core.agent_params import SwarmParams
+from swarmbed.core.scenario import Room
+from swarmbed.tools import coverage
 
 P = SwarmParams()
 PERIOD = P.hop_period_ticks
@@ -526,14 +527,14 @@ def test_swarm_modules_are_pure():
     import sys
 
     code = (
-        "import sys; import agent.swarm, agent.sectors, agent.hop_counts, swarmbed.coverage; "
+        "import sys; import swarmbed.agent.swarm, swarmbed.agent.sectors, swarmbed.agent.hop_counts, swarmbed.tools.coverage; "
         "bad = sorted(m for m in sys.modules if m.split('.')[0] in {'zenoh', 'asyncio', 'mcap', 'rerun'}); "
         "print(bad); sys.exit(1 if bad else 0)"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stdout + done.stderr
     root = pathlib.Path(__file__).resolve().parents[2]
-    for name in ("agent/swarm.py", "agent/sectors.py", "agent/hop_counts.py", "swarmbed/coverage.py"):
+    for name in ("swarmbed/agent/swarm.py", "swarmbed/agent/sectors.py", "swarmbed/agent/hop_counts.py", "swarmbed/tools/coverage.py"):
         text = (root / name).read_text()
         assert "import time" not in text and "import random" not in text, name
 

@@ -1,7 +1,7 @@
 """The swarm wired into the robots' roles (agent/swarm_roles.py, the Brain's role switches).
 
 Hand-made frames drive single brains; the redeployment test steps the real World with one
-brain, the fail-safe test the in-process harness's tick (swarmbed.inprocess.Lockstep: the
+brain, the fail-safe test the in-process harness's tick (swarmbed.tools.inprocess.Lockstep: the
 World, the brains and the radio Channel).
 """
 
@@ -10,14 +10,14 @@ import math
 import numpy as np
 import pytest
 
-from agent import packets as pk
-from agent.brain import BeaconRole, Brain
-from agent.hop_counts import FLAG_BASE, FLAG_EDGE, FLAG_LEAVING, HopPacket
-from agent.swarm import ExplorerNavigation
-from agent.swarm_roles import SwarmBeaconRole, SwarmExplorerRole
-from swarmbed import scenario, wire
-from swarmbed.inprocess import Lockstep
-from world_server.world import World
+from swarmbed.agent import packets as pk
+from swarmbed.agent.brain import BeaconRole, Brain
+from swarmbed.agent.hop_counts import FLAG_BASE, FLAG_EDGE, FLAG_LEAVING, HopPacket
+from swarmbed.agent.swarm import ExplorerNavigation
+from swarmbed.agent.swarm_roles import SwarmBeaconRole, SwarmExplorerRole
+from swarmbed.core import scenario, wire
+from swarmbed.tools.inprocess import Lockstep
+from swarmbed.world.world import World
 
 HALL = scenario.load("hall")  # base 0 at (2, 2) heading 0 (+x), explorers 1..19
 PAPER = scenario.load("paper_corridor")

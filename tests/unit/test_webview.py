@@ -1,4 +1,4 @@
-"""swarmbed.webview: the ports it picks, the URL and the tunnel it prints, and the real
+"""swarmbed.tools.webview: the ports it picks, the URL and the tunnel it prints, and the real
 `rerun --serve-web` it starts: on loopback only by default, gone after stop()."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ from urllib.parse import unquote
 import psutil
 import pytest
 
-from swarmbed import webview
-from swarmbed.errors import UserError
+from swarmbed.core.errors import UserError
+from swarmbed.tools import webview
 
 
 def free_port() -> int:

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarmbed import wire
+from swarmbed.core import wire
 
 SAMPLES = [
     wire.Clock(3, 0.06, int(wire.ClockMode.LOCKSTEP), int(wire.RunState.RUNNING)),

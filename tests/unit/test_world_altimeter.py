@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from swarmbed import scenario
-from swarmbed.scenario import RobotSpec, Room, Scenario
-from world_server.params import Altimeter, WorldParams
-from world_server.world import World
+from swarmbed.core import scenario
+from swarmbed.core.scenario import RobotSpec, Room, Scenario
+from swarmbed.core.world_params import Altimeter, WorldParams
+from swarmbed.world.world import World
 
 BOX = (((0.0, -2.0), (6.0, -2.0), (6.0, 2.0), (0.0, 2.0)),)
 HEIGHT_M = 0.566  # Airframe.height_m: the ceiling distance is measured from the robot's top

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from swarmbed import wire
-from swarmbed.scenario import RobotSpec, Room, Scenario
-from world_server.params import WorldParams
-from world_server.world import World
+from swarmbed.core import wire
+from swarmbed.core.scenario import RobotSpec, Room, Scenario
+from swarmbed.core.world_params import WorldParams
+from swarmbed.world.world import World
 
 ROOM = (((-5.0, -5.0), (5.0, -5.0), (5.0, 5.0), (-5.0, 5.0)),)
 ON = wire.CMD_MOTORS_ON

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from swarmbed import wire
-from swarmbed.scenario import load
-from world_server.world import World
+from swarmbed.core import wire
+from swarmbed.core.scenario import load
+from swarmbed.world.world import World
 
 ON = wire.CMD_MOTORS_ON
 
@@ -76,7 +76,7 @@ def test_sensor_frames_are_reproducible():
 def test_digest_is_the_same_in_another_process():
     code = (
         f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r});"
-        "import test_world_determinism as t; from world_server.world import World;"
+        "import test_world_determinism as t; from swarmbed.world.world import World;"
         "print(t.drive(World(t.scenario(1)), 200))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)

@@ -1,8 +1,8 @@
 """The airframe's link-loss behaviour: hold, then land, and never a crash."""
 
-from swarmbed import scenario, wire
-from world_server import failsafe
-from world_server.world import World
+from swarmbed.core import scenario, wire
+from swarmbed.world import failsafe
+from swarmbed.world.world import World
 
 LAST = wire.Cmd(1, 10, 0.2, -0.1, 0.05, 1.2, wire.CMD_MOTORS_ON, 0)
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from swarmbed import wire
-from swarmbed.scenario import RobotSpec, Room, Scenario
-from world_server.params import Drift, WorldParams
-from world_server.world import World
+from swarmbed.core import wire
+from swarmbed.core.scenario import RobotSpec, Room, Scenario
+from swarmbed.core.world_params import Drift, WorldParams
+from swarmbed.world.world import World
 
 CALM = Drift(imbalance_tilt_sd_rad=0.0, turbulence_accel_sd_ms2=0.0, turbulence_vertical_accel_sd_ms2=0.0)
 ROOM = (((-5.0, -5.0), (5.0, -5.0), (5.0, 5.0), (-5.0, 5.0)),)

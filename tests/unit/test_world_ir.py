@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from swarmbed import geometry, wire
-from swarmbed.scenario import RobotSpec, Room, Scenario
-from world_server import ir_sensor
-from world_server.params import IrSensor, WorldParams
-from world_server.world import World
+from swarmbed.core import geometry, wire
+from swarmbed.core.scenario import RobotSpec, Room, Scenario
+from swarmbed.core.world_params import IrSensor, WorldParams
+from swarmbed.world import ir_sensor
+from swarmbed.world.world import World
 
 QUIET_IR = IrSensor(range_sd_m=0.0, range_sd_per_m=0.0, bearing_sd_rad=0.0, bearing_sd_per_m=0.0, elevation_sd_rad=0.0)
 BOX = (((-10.0, -10.0), (10.0, -10.0), (10.0, 10.0), (-10.0, 10.0)),)

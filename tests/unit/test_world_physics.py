@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from swarmbed import wire
-from swarmbed.scenario import TICK_S, RobotSpec, Room, Scenario
-from world_server import physics
-from world_server.params import Airframe, Contact, Drift, WorldParams
-from world_server.world import World
+from swarmbed.core import wire
+from swarmbed.core.scenario import TICK_S, RobotSpec, Room, Scenario
+from swarmbed.core.world_params import Airframe, Contact, Drift, WorldParams
+from swarmbed.world import physics
+from swarmbed.world.world import World
 
 CALM = Drift(imbalance_tilt_sd_rad=0.0, turbulence_accel_sd_ms2=0.0, turbulence_vertical_accel_sd_ms2=0.0)
 HALL = (((-30.0, -30.0), (30.0, -30.0), (30.0, 30.0), (-30.0, 30.0)),)

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from swarmbed import wire
-from swarmbed.scenario import RobotSpec, Room, Scenario
-from world_server.params import Altimeter, Proximity, Scanner, WorldParams
-from world_server.world import World
+from swarmbed.core import wire
+from swarmbed.core.scenario import RobotSpec, Room, Scenario
+from swarmbed.core.world_params import Altimeter, Proximity, Scanner, WorldParams
+from swarmbed.world.world import World
 
 BOX = (((0.0, -2.0), (6.0, -2.0), (6.0, 2.0), (0.0, 2.0)),)
 R2 = math.sqrt(2.0)
@@ -150,7 +150,7 @@ def slow_ranges(xy, yaw, k, max_range, walls, bodies, radius):
 
 @pytest.mark.parametrize("seed", range(20))
 def test_vectorised_ranges_match_a_slow_reference(seed):
-    from world_server import proximity
+    from swarmbed.world import proximity
 
     rng = np.random.default_rng(seed)
     n = 12

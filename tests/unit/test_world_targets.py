@@ -4,8 +4,8 @@ import math
 
 import pytest
 
-from swarmbed import scenario
-from world_server.world import World
+from swarmbed.core import scenario
+from swarmbed.world.world import World
 
 ROOM = """
 name = "targets"

@@ -1,0 +1,71 @@
+"""Obstacle avoidance: the potential field of eq. 12 and the PD of eq. 13.
+
+A reactive safety net for obstacles the beacons did not see. The N proximity ranges d_i
+(the IR self-reflection, direction i·2π/N clockwise from the nose) give a vector pointing
+away from the closest obstacles, in the explorer frame:
+
+    o^e = - Σ_i (1 - d_i / MAX_r) · (cos(i 2π/N), -sin(i 2π/N), 0)            (eq. 12)
+
+A reading at or beyond MAX_r contributes nothing (the bracket is clipped at zero, or a
+far wall would pull the robot towards it). o^e is rotated into the beacon frame,
+o^b = R_b^e o^e (eq. 1), and a PD turns it into a tilt vector (eq. 13):
+
+    u_oa(n) = K_p,oa o^b(n) + K_d,oa (o^b(n) - o^b(n-1))
+
+With MAX_r wider than half the corridor, both side walls push and the pushes balance on
+the centre line: the paper's "trajectories persisting within a narrow space along the
+centre of the corridor".
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+
+from swarmbed.core.agent_params import AvoidanceGains
+
+
+@functools.cache
+def _directions(n: int) -> tuple[tuple[float, float], ...]:
+    """(cos, -sin) of i·2π/N: the unit vector of reading i in the explorer frame (y to the left)."""
+    return tuple((math.cos(i * 2.0 * math.pi / n), -math.sin(i * 2.0 * math.pi / n)) for i in range(n))
+
+
+def potential_vector(proximity_m, max_r_m: float) -> np.ndarray:
+    """Eq. 12: o^e (3-vector, explorer frame) from N ranges, index i at i·2π/N clockwise from the nose."""
+    ox = oy = 0.0
+    # plain floats: N is 8 and this runs every cycle of every robot
+    for d, (c, s) in zip(proximity_m, _directions(len(proximity_m)), strict=True):
+        if not math.isfinite(d):
+            continue  # a failed reading is "nothing seen"
+        w = 1.0 - d / max_r_m
+        if w > 0.0:
+            ox -= min(w, 1.0) * c
+            oy -= min(w, 1.0) * s
+    return np.array([ox, oy, 0.0])
+
+
+class AvoidanceController:
+    """Eq. 13 on both horizontal axes of the beacon frame."""
+
+    def __init__(self, gains: AvoidanceGains):
+        self.kp, self.kd, self.max_r_m = gains.kp, gains.kd, gains.max_r_m
+        self.o_prev: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self.o_prev = None
+
+    def rotate(self, rot2: np.ndarray) -> None:
+        if self.o_prev is not None:
+            self.o_prev = rot2 @ self.o_prev
+
+    def step(self, proximity_m, delta_rad: float) -> tuple[np.ndarray, np.ndarray]:
+        """(tilt vector u_oa in the beacon frame, o^b) for this cycle's ranges and δ."""
+        o_e = potential_vector(proximity_m, self.max_r_m)
+        c, s = math.cos(delta_rad), math.sin(delta_rad)
+        o_b = np.array([c * o_e[0] - s * o_e[1], s * o_e[0] + c * o_e[1]])  # R_b^e o^e (eq. 1)
+        do = np.zeros(2) if self.o_prev is None else o_b - self.o_prev
+        self.o_prev = o_b
+        return self.kp * o_b + self.kd * do, o_b

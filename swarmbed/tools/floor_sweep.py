@@ -1,0 +1,251 @@
+"""`swarmbed scenario sweep`: the swarm on many generated floors, in-process, with its defaults.
+
+Each floor (`floorplan.generate(seed)`) runs as `swarmbed.tools.inprocess.Lockstep` steps it,
+the same pure cores and data flow as a distributed lockstep run (the same digest), with no
+per-floor tuning. What a sweep reports per floor, sampled every simulated second:
+
+  coverage       the share of free floor seen so far (in line of sight within the
+                 scenario's radius of the base or a perched beacon: the report's measure)
+  t50_s, t90_s   when that share first reached 50 % and 90 %
+  rooms visited  rooms whose rectangle a robot's body was inside at some second
+  crashes        the world's crash events, by what was hit
+  landings       explorers that landed after taking off, by the last mode their brain
+                 reported before it started down (what it was doing when it gave up)
+
+and over the sweep: median and worst coverage, and how often each room was visited. One
+floor per process with `--jobs` (the cores are independent: nothing is shared).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+import time
+from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from swarmbed.core import scenario, wire
+from swarmbed.core.errors import UserError
+from swarmbed.core.scenario import TICK_HZ
+from swarmbed.tools import floorplan
+from swarmbed.tools.coverage import CoverageMap
+
+PERCHED = int(wire.RobotState.PERCHED)
+BODY_RADIUS_M = 0.25
+LANDING_MODES = ("landing", "down", "landed", "idle")  # the brain's modes on the way down and on the floor
+
+
+@dataclass
+class FloorResult:
+    seed: int
+    name: str
+    free_area_m2: float
+    robots: int
+    duration_s: float
+    coverage: float
+    t50_s: float | None
+    t90_s: float | None
+    rooms: int
+    rooms_visited: int
+    rooms_missed: list[str]
+    narrowest_missed_door_m: float | None
+    crashes: dict[str, int]
+    landings: dict[str, int]
+    perched: int
+    wall_s: float
+    curve: list[float] = field(repr=False)  # coverage seen at each second
+
+
+def run_floor(seed: int, robots: int, duration_s: float, size_m=floorplan.DEFAULT_SIZE_M) -> FloorResult:
+    """One generated floor, stepped for `duration_s` simulated seconds."""
+    from swarmbed.tools.inprocess import Lockstep
+
+    floor = floorplan.generate(seed, size_m)
+    sc = scenario.loads(floor.to_toml(robots, duration_s), floor.name)
+    sim = Lockstep(sc)
+    world = sim.world
+    base = sim.ids.index(sc.base.id)
+    cover = CoverageMap(sc.room, sc.success.coverage_radius_m)
+    rooms = floor.rooms
+    inner = np.array([(x0 + BODY_RADIUS_M, y0 + BODY_RADIUS_M, x1 - BODY_RADIUS_M, y1 - BODY_RADIUS_M)
+                      for x0, y0, x1, y1 in (r.rect for r in rooms)])
+    visited = np.zeros(len(rooms), dtype=bool)
+    landings: Counter[str] = Counter()
+    landing_from: dict[int, str] = {}
+    crashes: Counter[str] = Counter()
+    curve: list[float] = []
+    t0 = time.perf_counter()
+    for _second in range(math.ceil(duration_s)):
+        for _ in range(TICK_HZ):
+            done = sim.step()
+            for k, d in done.decisions.items():
+                if d.telemetry is not None and d.telemetry.mode not in LANDING_MODES:
+                    landing_from[k] = d.telemetry.mode  # the last thing it did before any landing
+            for ev in done.events:
+                if ev.kind == "crash":
+                    crashes[str(ev.detail.get("into", "?"))] += 1
+                elif ev.kind == "landed":
+                    for k in ev.robots:
+                        landings[landing_from.get(k, "unknown")] += 1
+        on = world.state == PERCHED
+        on[base] = True
+        cover.update(world.s.xy_m[on])
+        curve.append(cover.seen_fraction)
+        xy = world.s.xy_m
+        if len(rooms):
+            inside = ((xy[:, None, 0] >= inner[None, :, 0]) & (xy[:, None, 0] <= inner[None, :, 2])
+                      & (xy[:, None, 1] >= inner[None, :, 1]) & (xy[:, None, 1] <= inner[None, :, 3]))
+            visited |= inside.any(axis=0)
+    missed = [r for r, v in zip(rooms, visited, strict=True) if not v]
+
+    def first(frac: float) -> float | None:
+        return next((float(i + 1) for i, c in enumerate(curve) if c >= frac), None)
+
+    return FloorResult(
+        seed=seed, name=floor.name, free_area_m2=round(floor.free_area_m2, 1), robots=robots,
+        duration_s=duration_s, coverage=round(curve[-1], 4), t50_s=first(0.5), t90_s=first(0.9),
+        rooms=len(rooms), rooms_visited=int(visited.sum()), rooms_missed=[r.name for r in missed],
+        narrowest_missed_door_m=min((r.door_m for r in missed), default=None),
+        crashes=dict(crashes), landings=dict(landings),
+        perched=int((world.state == PERCHED).sum()), wall_s=round(time.perf_counter() - t0, 1),
+        curve=[round(c, 4) for c in curve],
+    )
+
+
+def _run_one(job: tuple[int, int, float, tuple[float, float]]) -> FloorResult:
+    return run_floor(*job)
+
+
+def sweep(seeds, robots: int, duration_s: float, size_m=floorplan.DEFAULT_SIZE_M, jobs: int = 1,
+          progress: bool = True) -> list[FloorResult]:
+    todo = [(s, robots, duration_s, size_m) for s in seeds]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), unit="floor", desc=f"{len(todo)} floors, {robots} robots, {duration_s:g} s")
+    out = []
+    if jobs <= 1:
+        for job in todo:
+            out.append(_run_one(job))
+            if bar:
+                bar.update(1)
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            for res in pool.map(_run_one, todo):
+                out.append(res)
+                if bar:
+                    bar.update(1)
+    if bar:
+        bar.close()
+    return out
+
+
+def summarise(results: list[FloorResult]) -> dict:
+    cov = [r.coverage for r in results]
+    t90 = [r.t90_s for r in results if r.t90_s is not None]
+    rooms = sum(r.rooms for r in results)
+    return {
+        "floors": len(results),
+        "coverage_median": round(statistics.median(cov), 4) if cov else None,
+        "coverage_worst": min(cov, default=None),
+        "t90_median_s": statistics.median(t90) if t90 else None,
+        "reached_90pct": len(t90),
+        "rooms": rooms,
+        "rooms_visited": sum(r.rooms_visited for r in results),
+        "floors_every_room_visited": sum(1 for r in results if r.rooms_visited == r.rooms),
+        "crashes": sum(sum(r.crashes.values()) for r in results),
+        "landings": dict(sum((Counter(r.landings) for r in results), Counter())),
+    }
+
+
+def table(results: list[FloorResult], total: dict) -> str:
+    lines = ["| seed | coverage | 50 % / 90 % at | rooms visited | missed (door) | crashes | landings by reason |",
+             "|---|---|---|---|---|---|---|"]
+
+    def t(v):
+        return "—" if v is None else f"{v:.0f} s"
+
+    for r in results:
+        missed = ", ".join(r.rooms_missed) + (f" ({r.narrowest_missed_door_m:.2f} m)" if r.rooms_missed else "")
+        lines.append(f"| {r.seed} | {r.coverage:.2f} | {t(r.t50_s)} / {t(r.t90_s)} | {r.rooms_visited}/{r.rooms} | "
+                     f"{missed or '—'} | {sum(r.crashes.values())} | "
+                     f"{', '.join(f'{k} {v}' for k, v in sorted(r.landings.items())) or '—'} |")
+    lines.append("")
+    lines.append(f"median coverage {total['coverage_median']}, worst {total['coverage_worst']}, "
+                 f"90 % reached on {total['reached_90pct']} of {total['floors']} floors "
+                 f"(median {t(total['t90_median_s'])}); rooms visited {total['rooms_visited']} of {total['rooms']}, "
+                 f"every room on {total['floors_every_room_visited']} of {total['floors']} floors; "
+                 f"{total['crashes']} crashes")
+    return "\n".join(lines)
+
+
+def plot(results: list[FloorResult], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=100)
+    for r in results:
+        ax.plot(np.arange(1, len(r.curve) + 1), r.curve, lw=1, label=f"seed {r.seed}")
+    ax.axhline(0.9, color="grey", ls="--", lw=0.8)
+    ax.set_xlabel("simulated time (s)")
+    ax.set_ylabel("free floor seen")
+    ax.set_ylim(0, 1.02)
+    ax.set_title(f"coverage on {len(results)} generated floors")
+    if len(results) <= 12:
+        ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def add_arguments(sub) -> None:
+    s = sub.add_parser("sweep", help="run the swarm on generated floors in-process and report coverage",
+                       description="The swarm, with its defaults, on --floors generated floors (seeds "
+                       "1..N or --seeds), in-process lockstep: coverage, time to 90 %, rooms visited, "
+                       "crashes, landings by reason. Example: swarmbed scenario sweep office --floors 20 "
+                       "--robots 40 --duration 600 --out runs/floors")
+    s.add_argument("kind", choices=floorplan.KINDS)
+    s.add_argument("--floors", type=int, default=20, help="how many floors: seeds 1..N (default 20)")
+    s.add_argument("--seeds", default=None, help="these seeds instead, e.g. 3,7,11")
+    s.add_argument("--size", default="24x16", help="WIDTHxHEIGHT in metres (default 24x16)")
+    s.add_argument("--robots", type=int, default=40, help="robots in all (default 40)")
+    s.add_argument("--duration", type=float, default=600.0, help="simulated seconds per floor (default 600)")
+    s.add_argument("--jobs", type=int, default=2, help="floors run at once, one process each (default 2)")
+    s.add_argument("--out", required=True, help="folder for sweep.json, sweep.md and coverage.png")
+
+
+def run(args) -> int:
+    if args.seeds:
+        try:
+            seeds = [int(v) for v in args.seeds.split(",")]
+        except ValueError:
+            raise UserError(f"--seeds {args.seeds!r}: expected integers separated by commas") from None
+    else:
+        if args.floors < 1:
+            raise UserError(f"--floors {args.floors}: expected at least 1")
+        seeds = list(range(1, args.floors + 1))
+    if not (math.isfinite(args.duration) and args.duration >= 1):
+        raise UserError(f"--duration {args.duration}: expected at least 1 simulated second")
+    if args.jobs < 1:
+        raise UserError(f"--jobs {args.jobs}: expected at least 1")
+    size = floorplan.parse_size(args.size)
+    floorplan.generate(seeds[0], size).to_toml(args.robots, args.duration)  # bad --robots: said before any work
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = sweep(seeds, args.robots, args.duration, size, args.jobs)
+    total = summarise(results)
+    (out / "sweep.json").write_text(json.dumps({"summary": total, "floors": [asdict(r) for r in results]}, indent=1))
+    md = table(results, total)
+    (out / "sweep.md").write_text(md + "\n")
+    plot(results, out / "coverage.png")
+    print(md)
+    print(f"→ {out}/sweep.json, sweep.md, coverage.png")
+    return 0
