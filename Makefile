@@ -28,10 +28,12 @@ test: $(STAMP)
 fast: $(STAMP)
 	$(BIN)/python -m pytest -q -x tests/unit
 
-# What CI checks before the tests: lint, and the layers (import-linter, pyproject.toml).
+# What CI checks before the tests: lint, the layers (import-linter) and the pure cores'
+# types (mypy: what it checks, and how strictly, is [tool.mypy] in pyproject.toml).
 check lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
+	$(BIN)/mypy
 
 bench: $(STAMP)
 	$(BIN)/swarmbed bench --robots 10,50,100,200 --json runs/bench.json

@@ -37,14 +37,12 @@ import os
 import socket
 import time
 from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any
 
 import zenoh
 
 from swarmbed.core.credentials import Secret
-from swarmbed.core.wire import Keys, WireError, decode
-
-M = TypeVar("M")
+from swarmbed.core.wire import Keys, M, WireError, decode
 
 log = logging.getLogger(__name__)
 
@@ -344,7 +342,6 @@ def alive(session: zenoh.Session, keys: Keys, who: str) -> zenoh.LivelinessToken
 def who_of(keys: Keys, key: str) -> str:
     """'robot/3' of 'swarmbed/<run>/alive/robot/3'."""
     prefix = keys.alive("")
-    key = str(key)
     if not key.startswith(prefix):
         raise ValueError(f"{key!r} is not a liveliness key of run {keys.run!r} (expected {prefix}...)")
     return key[len(prefix):]
@@ -357,7 +354,7 @@ def watch_alive(
 
     def on_sample(sample: zenoh.Sample) -> None:
         try:
-            callback(who_of(keys, sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+            callback(who_of(keys, str(sample.key_expr)), sample.kind == zenoh.SampleKind.PUT)
         except Exception:
             log.exception("liveliness callback failed")
 

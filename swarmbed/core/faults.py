@@ -157,7 +157,8 @@ def detail(kind: str, *, active: bool = True, live: bool = False, index: int = -
 
 
 def control_area(c: wire.Control) -> tuple[float, float, float, float]:
-    return tuple(float(c.params[k]) for k in ("x_min", "y_min", "x_max", "y_max"))
+    p = c.params
+    return float(p["x_min"]), float(p["y_min"]), float(p["x_max"]), float(p["y_max"])
 
 
 def control_groups(c: wire.Control) -> list[list[int]]:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import types
 import typing
 from collections.abc import Callable
 from typing import Any
@@ -119,10 +120,11 @@ def _mirror_type(t: Any) -> Any:
     if issubclass_struct(t):
         return mirror(t)
     if typing.get_origin(t) is list:
-        return list[_mirror_type(typing.get_args(t)[0])]
+        # GenericAlias, what list[...] makes, written out: the argument is computed here
+        return types.GenericAlias(list, (_mirror_type(typing.get_args(t)[0]),))
     if typing.get_origin(t) is dict:
         k, v = typing.get_args(t)
-        return dict[k, _mirror_type(v)]
+        return types.GenericAlias(dict, (k, _mirror_type(v)))
     if t is float:
         # JSON has no NaN or infinity: msgspec writes them as null, so a float may read back as
         # null (None; numpy turns it into NaN) — a telemetry term that is NaN must not make a log unreadable
@@ -315,6 +317,7 @@ def _child_field(robot_id: int) -> bytes:
 
 _POINT_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
                          ("red", "u1"), ("green", "u1"), ("blue", "u1"), ("alpha", "u1")])
+assert _POINT_DTYPE.names is not None and _POINT_DTYPE.fields is not None  # a structured dtype
 _POINT_FIELDS = [
     PackedElementField(name=name, offset=_POINT_DTYPE.fields[name][1],
                        type=PackedElementField.FLOAT32 if name in "xyz" else PackedElementField.UINT8)

@@ -18,18 +18,22 @@ from __future__ import annotations
 
 import logging
 import threading
+from typing import TYPE_CHECKING
 
 from swarmbed.core import bus, wire
+
+if TYPE_CHECKING:
+    import zenoh
 
 log = logging.getLogger(__name__)
 
 
 class Outbox:
-    def __init__(self, session, *, block: bool = True, express: bool = False):
+    def __init__(self, session: zenoh.Session, *, block: bool = True, express: bool = False) -> None:
         self._session = session
         self._block = block
         self._express = express
-        self._pubs: dict[str, object] = {}
+        self._pubs: dict[str, bus.Publisher] = {}
         self._seq: dict[str, int] = {}
         self._lock = threading.Lock()  # senders in zenoh callback threads and the main loop
         self.sent = 0
@@ -41,7 +45,7 @@ class Outbox:
                 self._pubs[key] = bus.publisher(self._session, key, block=self._block, express=self._express)
                 self._seq[key] = 0
 
-    def send(self, key: str, msg) -> None:
+    def send(self, key: str, msg: wire.Message) -> None:
         with self._lock:
             pub = self._pubs.get(key)
             if pub is None:
@@ -54,7 +58,7 @@ class Outbox:
             self.sent += 1
         pub.put(wire.encode(msg, seq))
 
-    def encode_for(self, key: str, msg) -> bytes:
+    def encode_for(self, key: str, msg: wire.Message) -> bytes:
         """`msg` encoded with the next sequence number of `key`, not sent: a message that
         travels inside another (a robot's telemetry inside its command) and is logged as
         if it had come on `key`, gaps counted as for any other."""

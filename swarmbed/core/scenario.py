@@ -250,7 +250,7 @@ class Scenario:
         # (200 robots in the hall: the columns nearest the wall), and gets longer instead
         margin = self.world.airframe.radius_m + 0.05
         bx0, by0, bx1, by1 = self.room.bounds if self.room.segments else (-math.inf,) * 2 + (math.inf,) * 2
-        out = []
+        out: list[RobotSpec] = []
         slot = 0
         while len(out) < n:
             row, col = divmod(slot, cols)

@@ -36,7 +36,7 @@ def _describe(tp: Any) -> str:
         return f"a list of {len(args)} items ({', '.join(_describe(a) for a in args)})"
     if origin in (typing.Union, types.UnionType):
         return " or ".join(_describe(a) for a in get_args(tp) if a is not type(None)) + " (or omitted)"
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return f"a table ([{tp.__name__}])"
     return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}.get(tp, str(tp))
 
@@ -47,10 +47,10 @@ def _convert(tp: Any, value: Any, path: str, where: str) -> Any:
 
     origin = get_origin(tp)
     if origin in (typing.Union, types.UnionType):
-        args = [a for a in get_args(tp) if a is not type(None)]
+        present = [a for a in get_args(tp) if a is not type(None)]
         if value is None:
             return None
-        return _convert(args[0], value, path, where)
+        return _convert(present[0], value, path, where)
     if origin is Literal:
         if value not in get_args(tp):
             fail()
@@ -64,7 +64,7 @@ def _convert(tp: Any, value: Any, path: str, where: str) -> Any:
         if len(value) != len(args):
             fail()
         return tuple(_convert(a, v, f"{path}[{i}]", where) for i, (a, v) in enumerate(zip(args, value, strict=True)))
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         if isinstance(value, tp):
             return value
         if not isinstance(value, dict):

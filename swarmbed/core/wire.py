@@ -281,6 +281,7 @@ def _numpy_scalar(obj):
 _ENCODER = msgspec.msgpack.Encoder(enc_hook=_numpy_scalar)
 _DECODERS = {kind: msgspec.msgpack.Decoder(cls) for kind, cls in _SCHEMAS.items()}
 
+Message = _Msg  # any wire message, for annotations outside this module
 M = TypeVar("M", bound=_Msg)
 
 

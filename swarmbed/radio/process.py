@@ -24,6 +24,7 @@ import math
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -121,8 +122,8 @@ class RadioServer:
             tick = tx.tick if self.lockstep else now
             self.channel.submit(sender, tx, tick)
             if self.lockstep and tx.tick > self.last_gated:
-                key = (sender, tx.tick)
-                self.tx_count[key] = self.tx_count.get(key, 0) + 1
+                counted = (sender, tx.tick)
+                self.tx_count[counted] = self.tx_count.get(counted, 0) + 1
             self.cond.notify_all()
 
     def _on_truth(self, _key: str, truth: wire.Truth) -> None:
@@ -191,7 +192,7 @@ class RadioServer:
             self.channel.blackout(None, area, start, stop)
         else:
             self.channel.partition(groups, start, stop)
-        extra = {}
+        extra: dict[str, Any] = {}  # area bounds (float), groups (JSON)
         if area is not None:
             extra.update(zip(("x_min", "y_min", "x_max", "y_max"), (float(v) for v in area), strict=True))
         if groups is not None:
@@ -208,6 +209,8 @@ class RadioServer:
         t0 = time.process_time()
         self._faults(tick)
         with self.cond:
+            if self.truth_arrays is None:  # lockstep: the wait for packets and truth timed out or stopped
+                raise RuntimeError(f"tick {tick}: no truth from the world yet, nothing to gate against")
             ids, xyz, alive = self.truth_arrays
             batches = self.channel.deliver(tick + 1, ids, xyz, alive)
             drops = self.channel.drain_drops()

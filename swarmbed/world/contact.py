@@ -22,6 +22,7 @@ lies where it hits the floor. Everything is vectorised over robots and pure nump
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -35,7 +36,8 @@ def in_areas(xy_m: np.ndarray, rects: tuple[tuple[float, float, float, float], .
         return np.ones(len(xy), dtype=bool)
     r = np.asarray(rects, dtype=float).reshape(-1, 4)
     x, y = xy[:, 0:1], xy[:, 1:2]
-    return ((x >= r[:, 0]) & (y >= r[:, 1]) & (x <= r[:, 2]) & (y <= r[:, 3])).any(axis=1)
+    inside = (x >= r[:, 0]) & (y >= r[:, 1]) & (x <= r[:, 2]) & (y <= r[:, 3])  # (N, R)
+    return cast(np.ndarray, inside.any(axis=1))  # an array over an axis, not the stubs' scalar
 
 
 @dataclass
@@ -90,7 +92,7 @@ def vertical_contacts(
         else:
             touch.landed.append(i)
     top_z = ceiling_z_m - height_m
-    can_perch = in_areas(xy_m, perch_areas) if high.any() else None
+    can_perch = in_areas(xy_m, perch_areas) if high.any() else np.zeros(0, dtype=bool)  # none high: none read
     for i in np.flatnonzero(high).tolist():
         up = float(vz_ms[i])
         z_m[i] = top_z

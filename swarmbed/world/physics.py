@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pymunk
@@ -42,6 +43,8 @@ ROBOT_TYPE = 1  # pymunk collision types
 WALL_TYPE = 2
 WALL = -1  # the "other" index of a contact with a wall
 _ALL = slice(None)  # every robot, in index order
+# where the robots sit in pymunk's body order: (slots, robots, velocity buffer), see Plane._native_order
+_Order = tuple[slice | np.ndarray, slice | np.ndarray, np.ndarray]
 
 
 @dataclass
@@ -209,7 +212,7 @@ class Plane:
         self.space.on_collision(ROBOT_TYPE, WALL_TYPE, pre_solve=self._robot_wall)
         self._in = pb.Buffer()
         self._out = pb.Buffer()
-        self._order = None  # see _native_order
+        self._order: _Order | None = None  # see _native_order
 
     # -- state changes -----------------------------------------------------------------
 
@@ -251,7 +254,7 @@ class Plane:
         v[robots] = data[:, 2:4]
         return xy, v
 
-    def _native_order(self):
+    def _native_order(self) -> _Order:
         """Where the robots sit in pymunk's body order (the walls' static body is in it too).
 
         (slots, robots, buffer): native slot of each robot, the robot index of each slot
@@ -279,23 +282,24 @@ class Plane:
 
     # -- collision callbacks (only while shapes touch) ---------------------------------
 
-    def _robot_robot(self, arbiter: pymunk.Arbiter, space, data) -> None:
+    def _robot_robot(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
         sa, sb = arbiter.shapes
         i, j = self._index[sa], self._index[sb]
         if abs(self.z_m[i] - self.z_m[j]) >= self.height_m:
             arbiter.process_collision = False  # one flies over the other (2.5-D)
             return
         n = arbiter.normal
-        dv = sa.body.velocity - sb.body.velocity
+        dv = self.bodies[i].velocity - self.bodies[j].velocity  # the shapes' bodies
         speed = dv.x * n.x + dv.y * n.y
         if speed > self.crash_speed_ms:
             self.impacts.append((i, j, float(speed)))
 
-    def _robot_wall(self, arbiter: pymunk.Arbiter, space, data) -> None:
+    def _robot_wall(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
         sa, sb = arbiter.shapes
         robot = sa if sa.collision_type == ROBOT_TYPE else sb
         n = arbiter.normal if robot is sa else -arbiter.normal
-        v = robot.body.velocity
+        i = self._index[robot]
+        v = self.bodies[i].velocity  # the robot shape's body
         speed = v.x * n.x + v.y * n.y
         if speed > self.crash_speed_ms:
-            self.impacts.append((self._index[robot], WALL, float(speed)))
+            self.impacts.append((i, WALL, float(speed)))

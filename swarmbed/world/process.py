@@ -351,7 +351,9 @@ class WorldServer:
             for k in robots:
                 self._remove_now(k, f"fault: {p.kind}")
             if p.kind == "restart":
-                self.down_until.update({k: p.end_tick for k in robots})
+                back = p.end_tick
+                assert back is not None  # faults.schedule gives every restart its return tick
+                self.down_until.update({k: back for k in robots})
                 self._until(p.end_tick, lambda: self._put_back(robots))
 
     def _sensors(self, robots, sensor: str, corrupt: bool, active: bool, **detail) -> None:

@@ -60,6 +60,8 @@ def true_ranges(
             origins = np.repeat(xy_m[obs[rows]], rays_k, axis=0)
             d[rows] = ray_distances(origins, world_ang, max_range_m, near_walls).reshape(len(rows), rays_k)
     if body_pairs is not None and len(body_pairs):
+        if bodies_xy_m is None:
+            raise ValueError("true_ranges: body_pairs given without bodies_xy_m, the bodies they index")
         row = np.full(len(xy_m), -1, dtype=np.intp)
         row[obs] = np.arange(m)
         r_obs = row[body_pairs[:, 0]]

@@ -308,7 +308,7 @@ class World:
             self.lifted[i] = False
             self._event("took_off", [self.ids[i]], self.sim_time_s)
 
-    def _targets(self) -> tuple[np.ndarray, ...]:
+    def _targets(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Attitude, yaw-rate and thrust set-points of the stabiliser, from state and command."""
         a = self.p.airframe
         st = self.state
@@ -484,8 +484,8 @@ class World:
         obs = np.flatnonzero(observing)
         if len(obs) == 0:
             return {}
-        oi, ti = np.meshgrid(obs, np.arange(len(self.targets_xyz)), indexing="ij")
-        oi, ti = oi.ravel(), ti.ravel()
+        oi_grid, ti_grid = np.meshgrid(obs, np.arange(len(self.targets_xyz)), indexing="ij")
+        oi, ti = oi_grid.ravel(), ti_grid.ravel()
         d = self.targets_xyz[ti] - xyz[oi]
         horiz = np.hypot(d[:, 0], d[:, 1])
         r3 = np.hypot(horiz, d[:, 2])
