@@ -128,7 +128,7 @@ class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/
     refill_holes: bool = True  # false: a lost neighbour's place is just empty space again (to compare)
     redeploy: bool = True  # false: covered beacons stay (to compare a scenario with and without redeployment)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.rh_max < 1 or self.fwd_max < 1:
             raise ValueError(f"rh_max = {self.rh_max}, fwd_max = {self.fwd_max}: hop counts start at 1, expected >= 1")
         if self.fwd_max > 255 or self.rh_max > 255:

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -143,7 +144,7 @@ def _check(scenario: Scenario, f: Fault, where: str) -> None:
 
 
 def detail(kind: str, *, active: bool = True, live: bool = False, index: int = -1,
-           end_tick: int | None = None, control_id: str = "", **extra) -> dict:
+           end_tick: int | None = None, control_id: str = "", **extra: Any) -> dict:
     """The `detail` of a "fault" event, the same shape from every process."""
     d: dict = {"fault": kind, "active": int(active), "live": int(live), "index": index,
                "end_tick": -1 if end_tick is None else int(end_tick)}

@@ -7,12 +7,15 @@ numpy; none allocates more than (rays × walls).
 
 from __future__ import annotations
 
+from typing import overload
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 _EPS = 1e-12
 
 
-def as_segments(segments) -> np.ndarray:
+def as_segments(segments: ArrayLike) -> np.ndarray:
     """Any sequence of (x1, y1, x2, y2) as a float (W, 4) array (W may be 0)."""
     arr = np.asarray(segments, dtype=float).reshape(-1, 4)
     return arr
@@ -39,7 +42,7 @@ def crossings(p: np.ndarray, q: np.ndarray, walls: np.ndarray) -> np.ndarray:
     return _crosses(p[:, 0:1], p[:, 1:2], q[:, 0:1] - p[:, 0:1], q[:, 1:2] - p[:, 1:2], walls.T)
 
 
-def _crosses(px, py, d0, d1, wall) -> np.ndarray:
+def _crosses(px: np.ndarray, py: np.ndarray, d0: np.ndarray, d1: np.ndarray, wall: np.ndarray) -> np.ndarray:
     """The crossing test of rays from (px, py) along (d0, d1) against walls x1, y1, x2, y2 =
     `wall`, broadcast over whatever shapes they have (one formula for both paths, bit for bit)."""
     x1, y1, x2, y2 = wall
@@ -108,6 +111,10 @@ def point_segment_distance(points: np.ndarray, walls: np.ndarray) -> np.ndarray:
     return np.linalg.norm(points[:, None, :] - closest, axis=-1)
 
 
-def wrap_angle(a):
+@overload
+def wrap_angle(a: float) -> float: ...
+@overload
+def wrap_angle(a: np.ndarray) -> np.ndarray: ...
+def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     """Angle(s) into (-π, π]."""
     return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2 * np.pi)

@@ -38,7 +38,7 @@ class Loss:
         1.0  # extra loss grows linearly from this fraction of the range to 1 at the range
     )
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in (
             "p",
             "p_good_to_bad",
@@ -85,7 +85,7 @@ class RadioParams:
     )
     loss: Loss = field(default_factory=Loss)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.latency_ticks < 1:
             raise ValueError(
                 "latency_ticks must be at least 1 (packets of tick n arrive at n + 1 or later)"

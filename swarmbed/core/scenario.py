@@ -18,9 +18,10 @@ import functools
 import math
 import re
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from swarmbed.core.agent_params import AgentParams
 from swarmbed.core.radio_params import RadioParams
@@ -65,7 +66,7 @@ class Room:
     perch_areas: tuple[Rect, ...] = ()  # where the ceiling holds a robot; empty: everywhere
     free_area: tuple[Rect, ...] = ()  # floor the robots are meant to cover (coverage metric); empty: the walls' bounding box
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.ceiling_z_m <= self.floor_z_m:
             raise ValueError(f"ceiling_z_m {self.ceiling_z_m} must be above floor_z_m {self.floor_z_m}")
         for poly in self.polygons:
@@ -105,7 +106,7 @@ class RobotSpec:
     nav_m: tuple[float, float, float] | None = None  # a beacon's pre-programmed navigation signal d^b, in its own frame
     scanner: bool = False  # carries the distance scanner (beacons, the paper's improvement)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.id < 0 or self.id > 65_000:
             raise ValueError(f"robot id {self.id}: expected 0..65000")
 
@@ -179,7 +180,7 @@ class Scenario:
     # runs robots in id order K to a process, each its own brain (`packs()`, README "Packing")
     pack: int = 1
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not NAME_RE.match(self.name) or ".." in self.name:
             raise ValueError(f"name = {self.name[:80]!r}{'...' if len(self.name) > 80 else ''}: expected 1 to "
                              f"{NAME_MAX} letters, digits, '_', '-' or '.' (not '..'), starting with a letter or "
@@ -282,7 +283,7 @@ class Scenario:
 
     # -- variants --------------------------------------------------------------------
 
-    def replace(self, **changes) -> Scenario:
+    def replace(self, **changes: Any) -> Scenario:
         return dataclasses.replace(self, **changes)
 
     def with_robot_count(self, n: int) -> Scenario:
@@ -337,7 +338,7 @@ def _distance_to_segment_m(x: float, y: float, seg: Segment) -> float:
     return math.hypot(x - (x1 + t * dx), y - (y1 + t * dy))
 
 
-def placement_problems(robots, room: Room, radius_m: float) -> list[str]:
+def placement_problems(robots: Iterable[RobotSpec], room: Room, radius_m: float) -> list[str]:
     """What is wrong with where `robots` start, one line each: outside the room's walls (their
     bounding box), or closer than a body's radius to a wall (in it). A room without walls is
     open everywhere."""

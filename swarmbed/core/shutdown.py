@@ -25,6 +25,8 @@ import os
 import select
 import signal
 import subprocess
+from collections.abc import Iterable
+from typing import Any
 
 SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
@@ -44,7 +46,7 @@ class Stop:
     def is_set(self) -> bool:
         return self._flag
 
-    def set(self, *_signal_args) -> None:
+    def set(self, *_signal_args: object) -> None:
         """Stop (also the signal handler: a flag and a byte on the pipe, nothing that takes a lock)."""
         self._flag = True
         try:
@@ -64,7 +66,7 @@ class Stop:
         return self._flag or bool(readable)
 
 
-def on_signals(stop: Stop | None = None, signals=SIGNALS) -> Stop:
+def on_signals(stop: Stop | None = None, signals: Iterable[signal.Signals] = SIGNALS) -> Stop:
     """`stop` (a new `Stop` by default), set by any of `signals` (SIGTERM and SIGINT); call from the main thread."""
     stop = Stop() if stop is None else stop
     for sig in signals:
@@ -76,7 +78,7 @@ def on_signals(stop: Stop | None = None, signals=SIGNALS) -> Stop:
     return stop
 
 
-def terminate(popen, timeout_s: float) -> None:
+def terminate(popen: subprocess.Popen[Any], timeout_s: float) -> None:
     """Stop a child process: SIGTERM, and SIGKILL if it is not gone within `timeout_s`."""
     popen.send_signal(signal.SIGTERM)
     try:

@@ -263,7 +263,7 @@ _SCHEMAS: dict[int, type[_Msg]] = {
     for cls in (Clock, Sense, Cmd, Tx, Rx, RadioTick, Barrier, Truth, Telemetry, Event, Control)
 }
 _KINDS = {int(k): k for k in Kind}
-def _numpy_scalar(obj):
+def _numpy_scalar(obj: object) -> int | float:
     """A numpy scalar as the Python number it holds (msgspec knows no numpy types).
 
     Controllers compute in numpy, and an `np.float64` set-point or an `np.int64` id reaching

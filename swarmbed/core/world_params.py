@@ -27,7 +27,7 @@ class Airframe:
     drag_per_s: float = 0.35  # linear horizontal drag: 20 deg of tilt tops out near 10 m/s (chosen)
     vertical_drag_per_s: float = 0.8  # chosen
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("radius_m", "height_m", "mass_kg", "attitude_tau_s", "yaw_tau_s", "thrust_tau_s"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"airframe.{name} = {getattr(self, name)}: expected > 0")
@@ -46,7 +46,7 @@ class Drift:
     turbulence_vertical_accel_sd_ms2: float = 0.04  # the same process along z (chosen)
     turbulence_tau_s: float = 0.8  # correlation time of the gusts (chosen)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.turbulence_tau_s <= 0:
             raise ValueError(f"drift.turbulence_tau_s = {self.turbulence_tau_s}: expected > 0")
 
@@ -92,7 +92,7 @@ class IrSensor:
     cycle_ms: float = 20.0  # paper Sect. II: estimates at 50 Hz, one pulse per robot per cycle at most
     shared_channel: bool = True  # False: every robot emits every cycle, whatever the crowd (the model off)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not 0.0 <= self.overhead_dropout_p <= 1.0:
             raise ValueError(f"ir.overhead_dropout_p = {self.overhead_dropout_p}: expected 0..1")
         if not 0.0 < self.pulse_ms <= self.cycle_ms:
@@ -116,7 +116,7 @@ class Proximity:
     sd_m: float = 0.02  # chosen
     sd_frac: float = 0.02  # chosen
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.directions < 1:
             raise ValueError(f"proximity.directions = {self.directions}: expected at least 1")
 
@@ -142,7 +142,7 @@ class Altimeter:
     sd_m: float = 0.01  # chosen
     sd_per_m: float = 0.0  # growth with the distance (0: a constant s.d.)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.sd_m < 0 or self.sd_per_m < 0:
             raise ValueError(f"altimeter.sd_m = {self.sd_m}, sd_per_m = {self.sd_per_m}: expected >= 0")
 
@@ -160,6 +160,6 @@ class WorldParams:
     altimeter: Altimeter = field(default_factory=Altimeter)
     watchdog_s: float = 5.0  # lockstep: wall time a live robot may take to answer before it is declared hung
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.physics_hz < 500 or self.physics_hz % 50:
             raise ValueError(f"physics_hz = {self.physics_hz}: expected a multiple of 50, at least 500")

@@ -33,9 +33,11 @@ The same seed and the same packets give the same deliveries.
 from __future__ import annotations
 
 import collections
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from swarmbed.core import geometry, wire
 from swarmbed.core.radio_params import RadioParams
@@ -100,13 +102,13 @@ class Channel:
     def __init__(
         self,
         params: RadioParams,
-        segments,
+        segments: ArrayLike,
         seed: int,
         *,
-        robot_ids=None,
+        robot_ids: Iterable[int] | None = None,
         tick_s: float = TICK_S,
         drop_log_max: int = 100_000,
-    ):
+    ) -> None:
         self.params = params
         self.walls = geometry.as_segments(segments)
         self.robot_ids = None if robot_ids is None else frozenset(int(k) for k in robot_ids)
@@ -141,20 +143,24 @@ class Channel:
 
     # -- faults ---------------------------------------------------------------------
 
-    def blackout(self, robots, area_m, start_tick: int, end_tick: int | None) -> None:
+    def blackout(
+        self, robots: Iterable[int] | None, area_m: Sequence[float] | None, start_tick: int, end_tick: int | None
+    ) -> None:
         """Nothing sent or heard by `robots`, or by anyone inside `area_m` (x_min, y_min,
         x_max, y_max), during delivery ticks [start_tick, end_tick); both None: everyone."""
         _check_window("blackout", start_tick, end_tick)
+        box = None
         if area_m is not None:
-            area_m = tuple(float(v) for v in area_m)
-            if len(area_m) != 4 or area_m[0] > area_m[2] or area_m[1] > area_m[3]:
+            area = tuple(float(v) for v in area_m)
+            if len(area) != 4 or area[0] > area[2] or area[1] > area[3]:
                 raise ValueError(
-                    f"blackout area_m = {area_m}: expected (x_min, y_min, x_max, y_max) with min <= max"
+                    f"blackout area_m = {area}: expected (x_min, y_min, x_max, y_max) with min <= max"
                 )
-        robots = None if robots is None else frozenset(int(k) for k in robots)
-        self._blackouts.append(_Blackout(start_tick, end_tick, robots, area_m))
+            box = (area[0], area[1], area[2], area[3])
+        members = None if robots is None else frozenset(int(k) for k in robots)
+        self._blackouts.append(_Blackout(start_tick, end_tick, members, box))
 
-    def partition(self, groups, start_tick: int, end_tick: int | None) -> None:
+    def partition(self, groups: Iterable[Iterable[int]], start_tick: int, end_tick: int | None) -> None:
         """Robots in different groups cannot hear each other during delivery ticks
         [start_tick, end_tick); robots in no group form one more group together."""
         _check_window("partition", start_tick, end_tick)
@@ -240,7 +246,7 @@ class Channel:
     # -- packets out ----------------------------------------------------------------
 
     def deliver(
-        self, tick: int, ids, xyz, alive: set[int] | None = None
+        self, tick: int, ids: ArrayLike, xyz: ArrayLike, alive: set[int] | None = None
     ) -> dict[int, list[wire.RxPacket]]:
         """Every packet due by `tick`, gated with the positions `xyz` (N, 3) of robots `ids`
         (N,) now; `alive`: the robots that can still hear (None: all of them)."""
@@ -293,7 +299,15 @@ class Channel:
             int(ids[receiver[a]]): heard[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)
         }
 
-    def _gate_all(self, tick, live, ids, xyz, index, receiver_alive) -> np.ndarray:
+    def _gate_all(
+        self,
+        tick: int,
+        live: list[_Packet],
+        ids: np.ndarray,
+        xyz: np.ndarray,
+        index: dict[int, int],
+        receiver_alive: np.ndarray,
+    ) -> np.ndarray:
         """(P, N) reasons of the live packets, in rounds of distinct senders (a loss chain steps once per packet)."""
         p = self.params
         sender_ix = np.fromiter((index[q.sender] for q in live), dtype=np.intp, count=len(live))
@@ -384,7 +398,9 @@ class Channel:
             (part.group_of.get(k, rest) for k in ids.tolist()), dtype=np.int64, count=len(ids)
         )
 
-    def _count_and_log(self, tick, live, reasons, ids, index) -> None:
+    def _count_and_log(
+        self, tick: int, live: list[_Packet], reasons: np.ndarray, ids: np.ndarray, index: dict[int, int]
+    ) -> None:
         counts = np.bincount(reasons.ravel(), minlength=len(Reason)).tolist()
         for code, label in _COUNTED:
             if counts[code]:

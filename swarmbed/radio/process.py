@@ -18,13 +18,14 @@ another when it closes.
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 import math
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -33,6 +34,11 @@ from swarmbed.core.outbox import Outbox
 from swarmbed.core.scenario import TICK_HZ, Scenario, load
 from swarmbed.core.shell import add_process_arguments
 from swarmbed.radio.channel import Channel
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from swarmbed.core.radio_params import RadioParams
 
 log = logging.getLogger("swarmbed.radio")
 
@@ -43,18 +49,18 @@ UNTRUSTED_WAIT_S = 0.02
 FLOOD_FACTOR = 2  # packets a robot may hand in per tick before they are refused unseen: this x the most it can use
 
 
-def max_packets_per_tick(params) -> int:
+def max_packets_per_tick(params: RadioParams) -> int:
     """The most packets a robot can have on the air or queued for one tick: a tick of its
     budget and a full queue (`Channel.submit`); the world clamps a Cmd's n_tx to it too."""
     return math.ceil(params.budget_pps / TICK_HZ) + params.queue_packets
 
 
-def add_arguments(p):
+def add_arguments(p: argparse.ArgumentParser) -> None:
     add_process_arguments(p, out=True)
 
 
 class RadioServer:
-    def __init__(self, scenario: Scenario, run: str, session, out: Path):
+    def __init__(self, scenario: Scenario, run: str, session: zenoh.Session, out: Path) -> None:
         self.sc = scenario
         self.keys = wire.Keys(run)
         self.out = out
@@ -179,7 +185,16 @@ class RadioServer:
             _, kind, robots, detail = end
             self._event(tick, "fault", robots, **faults.detail(kind, active=False, **detail))
 
-    def _open(self, tick: int, kind: str, robots: list[int], end: int | None, area, groups, **detail) -> None:
+    def _open(
+        self,
+        tick: int,
+        kind: str,
+        robots: list[int],
+        end: int | None,
+        area: tuple[float, float, float, float] | None,
+        groups: list[list[int]] | None,
+        **detail: Any,
+    ) -> None:
         """One fault window on the channel, its "fault" event now and another when it closes.
 
         The window cuts every delivery due at ticks tick + 1 .. end (this gate delivers
@@ -191,6 +206,7 @@ class RadioServer:
         elif kind == "area_blackout":
             self.channel.blackout(None, area, start, stop)
         else:
+            assert groups is not None  # a partition always has its groups (_faults)
             self.channel.partition(groups, start, stop)
         extra: dict[str, Any] = {}  # area bounds (float), groups (JSON)
         if area is not None:
@@ -201,7 +217,7 @@ class RadioServer:
         if end is not None:
             self.fault_ends.append((end, kind, robots, {**detail, **extra}))
 
-    def _event(self, tick: int, kind: str, robots: list[int], **detail) -> None:
+    def _event(self, tick: int, kind: str, robots: list[int], **detail: str | int | float) -> None:
         self.outbox.send(self.keys.events, wire.Event(tick, tick / TICK_HZ, "radio", kind, robots, detail))
 
     def _gate(self, tick: int) -> list[int]:
@@ -293,7 +309,7 @@ class RadioServer:
         self.outbox.close()
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s radio %(levelname)s %(message)s")
     scenario = load(args.scenario)
     out = Path(args.out)

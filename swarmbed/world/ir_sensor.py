@@ -39,6 +39,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
 from swarmbed.core.geometry import line_of_sight, wrap_angle
@@ -78,7 +79,9 @@ def emitting_now(emitting: np.ndarray, pairs: np.ndarray, tick: int, p: IrSensor
     return emitting & (tick % period == np.arange(n) % period)
 
 
-def relative(xyz_obs_m, yaw_obs_rad, xyz_emit_m):
+def relative(
+    xyz_obs_m: ArrayLike, yaw_obs_rad: ArrayLike, xyz_emit_m: ArrayLike
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """True (range_m, bearing_rad, elevation_rad) of emitters seen from observers (broadcasting)."""
     d = np.asarray(xyz_emit_m, dtype=float) - np.asarray(xyz_obs_m, dtype=float)
     horiz = np.hypot(d[..., 0], d[..., 1])
@@ -89,7 +92,9 @@ def relative(xyz_obs_m, yaw_obs_rad, xyz_emit_m):
     return rng_m, bearing, elevation
 
 
-def emitter_in_observer_frame(range_m, bearing_rad, elevation_rad) -> np.ndarray:
+def emitter_in_observer_frame(
+    range_m: float | np.ndarray, bearing_rad: float | np.ndarray, elevation_rad: float | np.ndarray
+) -> np.ndarray:
     """Eq. 2: (x, y, z) of the emitter in the observer's frame from one detection."""
     horiz = range_m * np.cos(elevation_rad)
     return np.stack(

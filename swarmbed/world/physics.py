@@ -122,7 +122,9 @@ def lag_profile(x0: np.ndarray, target: np.ndarray, tau_s: float, dt_s: float, s
     return target + (x0 - target) * decay
 
 
-def tilt_accel_ms2(pitch_rad, roll_rad, yaw_rad, thrust_frac) -> np.ndarray:
+def tilt_accel_ms2(
+    pitch_rad: np.ndarray, roll_rad: np.ndarray, yaw_rad: np.ndarray, thrust_frac: np.ndarray
+) -> np.ndarray:
     """(..., 2) world-frame horizontal acceleration of a tilted thrust T·m·g (broadcasting)."""
     forward = G_MS2 * thrust_frac * np.tan(pitch_rad)
     right = G_MS2 * thrust_frac * np.tan(roll_rad)

@@ -28,6 +28,7 @@ firmware would (`failsafe`): it holds after 0.5 s and lands after 1 s of simulat
 
 from __future__ import annotations
 
+import argparse
 import itertools
 import json
 import logging
@@ -36,6 +37,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 import numpy as np
@@ -47,6 +49,9 @@ from swarmbed.core.shell import add_process_arguments
 from swarmbed.world import failsafe
 from swarmbed.world.world import World
 
+if TYPE_CHECKING:
+    import zenoh
+
 log = logging.getLogger("swarmbed.world")
 
 START_TIMEOUT_S = 120.0  # every robot and the radio must be up by then
@@ -54,14 +59,14 @@ RADIO_TIMEOUT_S = 30.0
 RESTART_TIMEOUT_S = 60.0  # lockstep: how long a scheduled restart's new process may take to come up
 
 
-def add_arguments(p):
+def add_arguments(p: argparse.ArgumentParser) -> None:
     add_process_arguments(p, out=True)
 
 
 class _Inbox:
     """What the zenoh callback threads hand to the tick loop, under one condition variable."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.cond = threading.Condition()
         self.tick = -1  # the tick whose cmds are being collected
         self.cmds: dict[int, wire.Cmd] = {}
@@ -90,7 +95,7 @@ class _Inbox:
 
 
 class WorldServer:
-    def __init__(self, scenario: Scenario, run: str, session, out: Path):
+    def __init__(self, scenario: Scenario, run: str, session: zenoh.Session, out: Path) -> None:
         self.sc = scenario
         self.keys = wire.Keys(run)
         self.session = session
@@ -218,7 +223,7 @@ class WorldServer:
                 self.inbox.cond.wait(min(left, 0.5))
         log.info("all %d robots and the radio are up; starting (%s)", len(self.robots), self.sc.clock)
 
-    def event(self, kind: str, robots: list[int], **detail) -> None:
+    def event(self, kind: str, robots: list[int], **detail: str | int | float) -> None:
         self.outbox.send(
             self.keys.events,
             wire.Event(self.world.tick, self.world.sim_time_s, "world", kind, robots, detail),
@@ -356,13 +361,13 @@ class WorldServer:
                 self.down_until.update({k: back for k in robots})
                 self._until(p.end_tick, lambda: self._put_back(robots))
 
-    def _sensors(self, robots, sensor: str, corrupt: bool, active: bool, **detail) -> None:
+    def _sensors(self, robots: list[int], sensor: str, corrupt: bool, active: bool, **detail: Any) -> None:
         for k in robots:
             self.world.set_sensor_failure(k, sensor, corrupt, active)
         self.event("fault", robots, **faults.detail("sensor_failure", active=active, sensor=sensor,
                                                     corrupt=int(corrupt), **detail))
 
-    def _battery(self, robots, frac: float, **detail) -> None:
+    def _battery(self, robots: list[int], frac: float, **detail: Any) -> None:
         for k in robots:
             self.world.set_battery(k, frac)
         self.event("fault", robots, **faults.detail("battery_drain", battery_frac=frac, **detail))
@@ -381,7 +386,7 @@ class WorldServer:
         self.world.remove(k, reason)
         self.event("robot_lost", [k], reason=reason)
 
-    def _put_back(self, robots) -> None:
+    def _put_back(self, robots: list[int]) -> None:
         """A scheduled restart's return tick: landed where it fell; served once its new process is up
         (the launcher starts it at the kill; a new process before then waits, unserved)."""
         for k in robots:
@@ -552,7 +557,7 @@ class WorldServer:
         self.outbox.close()
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s world %(levelname)s %(message)s")
     scenario = load(args.scenario)
     out = Path(args.out)

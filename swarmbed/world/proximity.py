@@ -93,7 +93,16 @@ _EVERY_WALL_TESTS = 4_096
 _EVERY_RAY_TESTS = 2_048
 
 
-def _hit_bodies(d, r_obs, c, cc, yaw_rad, cos_wa, sin_wa, radius_m) -> None:
+def _hit_bodies(
+    d: np.ndarray,
+    r_obs: np.ndarray,
+    c: np.ndarray,
+    cc: np.ndarray,
+    yaw_rad: np.ndarray,
+    cos_wa: np.ndarray,
+    sin_wa: np.ndarray,
+    radius_m: float,
+) -> None:
     """Lower d (M, K) in place to the first hit of each ray on the bodies at c (Q, 2) from observer row r_obs.
 
     A body can be hit no nearer than |c| − r along any ray, so a (body, ray) whose current
@@ -129,7 +138,9 @@ def _hit_bodies(d, r_obs, c, cc, yaw_rad, cos_wa, sin_wa, radius_m) -> None:
 _ANGLE_MARGIN_RAYS = 1e-6
 
 
-def _rays_that_may_hit(c: np.ndarray, cc: np.ndarray, yaw_rad: np.ndarray, rays_k: int, radius_m: float):
+def _rays_that_may_hit(
+    c: np.ndarray, cc: np.ndarray, yaw_rad: np.ndarray, rays_k: int, radius_m: float
+) -> tuple[np.ndarray, np.ndarray]:
     """(pair index, ray index) of every ray that may meet the circle of `radius_m` at c (Q, 2) from its observer.
 
     Ray j points at yaw − j·2π/K; a circle at distance |c| > r subtends ±asin(r/|c|) around

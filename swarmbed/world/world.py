@@ -215,9 +215,9 @@ class World:
         self.cmd_thrust_frac[idx] = vals[:, 3]
         self.cmd_flags[idx] = vals[:, 4].astype(np.int64)
 
-    def _bad_cmd(self, k: int, reason: str, **values) -> None:
+    def _bad_cmd(self, k: int, reason: str, **values: object) -> None:
         self.counters["bad_cmd"] += 1
-        detail = {"reason": reason, "count": self.counters["bad_cmd"]}
+        detail: dict[str, str | int | float] = {"reason": reason, "count": self.counters["bad_cmd"]}
         detail.update({name: repr(v) for name, v in values.items()})
         self._event("bad_cmd", [k], self.sim_time_s, tick=self.tick, **detail)
 
@@ -572,7 +572,9 @@ class World:
 
     # -- events ------------------------------------------------------------------------
 
-    def _event(self, kind: str, robots: list[int], t_s: float, tick: int | None = None, **detail) -> None:
+    def _event(
+        self, kind: str, robots: list[int], t_s: float, tick: int | None = None, **detail: str | int | float
+    ) -> None:
         tick = self.tick + 1 if tick is None else tick  # events of a step belong to the frame it produces
         self._events.append(wire.Event(tick, float(t_s), "world", kind, [int(r) for r in robots], detail))
 
