@@ -251,7 +251,7 @@ def publisher(
 
 def subscribe(
     session: zenoh.Session, key: str, callback: Callable[[str, bytes], None], *, direct: bool = False
-) -> zenoh.Subscriber:
+) -> zenoh.Subscriber[None]:
     """A subscriber calling `callback(key, payload)` on Zenoh's thread; exceptions are logged, not raised.
 
     `direct`: on Zenoh's network thread itself, not on a Python thread of its own per
@@ -276,7 +276,7 @@ def subscribe_msgs(
     *,
     on_malformed: Callable[[], None] | None = None,
     direct: bool = False,
-) -> zenoh.Subscriber:
+) -> zenoh.Subscriber[None]:
     """A subscriber calling `callback(key, message)` with each sample decoded as `schema` (a wire type).
 
     A sample that does not decode (`wire.WireError` from the body, or from the callback
@@ -349,7 +349,7 @@ def who_of(keys: Keys, key: str) -> str:
 
 def watch_alive(
     session: zenoh.Session, keys: Keys, callback: Callable[[str, bool], None]
-) -> zenoh.Subscriber:
+) -> zenoh.Subscriber[None]:
     """Call `callback(who, is_alive)` for every process that is up now (history) and every later change."""
 
     def on_sample(sample: zenoh.Sample) -> None:

@@ -144,9 +144,9 @@ def _check(scenario: Scenario, f: Fault, where: str) -> None:
 
 
 def detail(kind: str, *, active: bool = True, live: bool = False, index: int = -1,
-           end_tick: int | None = None, control_id: str = "", **extra: Any) -> dict:
+           end_tick: int | None = None, control_id: str = "", **extra: Any) -> dict[str, Any]:
     """The `detail` of a "fault" event, the same shape from every process."""
-    d: dict = {"fault": kind, "active": int(active), "live": int(live), "index": index,
+    d: dict[str, Any] = {"fault": kind, "active": int(active), "live": int(live), "index": index,
                "end_tick": -1 if end_tick is None else int(end_tick)}
     if control_id:
         d["control_id"] = control_id

@@ -41,7 +41,7 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from swarmbed.core import wire
-from swarmbed.core.scenario import Room, Scenario
+from swarmbed.core.scenario import Room, Scenario, Target
 
 JSON_ENCODING = "json"
 JSONSCHEMA_ENCODING = "jsonschema"
@@ -101,7 +101,7 @@ def mirror(cls: type) -> type:
     if cls in _MIRRORS:
         return _MIRRORS[cls]
     hints = typing.get_type_hints(cls)
-    fields: list[tuple] = []
+    fields: list[tuple[Any, ...]] = []
     for f in msgspec.structs.fields(cls):
         t = _mirror_type(hints[f.name])
         if f.default is not msgspec.NODEFAULT:
@@ -165,7 +165,7 @@ def issubclass_struct(t: Any) -> bool:
 JSON_TYPES: dict[wire.Kind, type] = {kind: mirror(cls) for kind, cls in WIRE_TYPES.items()}
 _TO_MIRROR = {kind: _converter(cls) for kind, cls in WIRE_TYPES.items()}
 _JSON_ENCODER = msgspec.json.Encoder()
-JSON_DECODERS: dict[wire.Kind, msgspec.json.Decoder] = {
+JSON_DECODERS: dict[wire.Kind, msgspec.json.Decoder[Any]] = {
     kind: msgspec.json.Decoder(t) for kind, t in JSON_TYPES.items()
 }
 
@@ -369,7 +369,7 @@ def perch_rects(room: Room) -> tuple[tuple[float, float, float, float], ...]:
     return room.perch_areas or (room.bounds,)
 
 
-def room_scene(room: Room, targets: tuple = (), stamp_ns: int = 0) -> bytes:
+def room_scene(room: Room, targets: tuple[Target, ...] = (), stamp_ns: int = 0) -> bytes:
     """`foxglove.SceneUpdate` of the static room: walls, floor, ceiling perch areas, targets."""
     out = SceneUpdate()
     height = room.ceiling_z_m - room.floor_z_m

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any
 
 import numpy as np
 
@@ -49,7 +50,7 @@ def hall(n_robots: int) -> tuple[np.ndarray, np.ndarray, list[tuple[float, float
     return k.astype(np.int64), xyz, walls
 
 
-def bench_radio(n_robots: int, ticks: int, packets_per_robot_tick: int, seed: int = 1) -> dict:
+def bench_radio(n_robots: int, ticks: int, packets_per_robot_tick: int, seed: int = 1) -> dict[str, Any]:
     """Run `ticks` lockstep ticks of the channel and time them; rates are per second of wall time."""
     params = RadioParams(
         budget_pps=max(50.0, 50.0 * packets_per_robot_tick),

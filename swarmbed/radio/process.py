@@ -85,7 +85,7 @@ class RadioServer:
         self.gate_cpu_s = 0.0
         self.controls: list[wire.Control] = []
         self.plan = faults.schedule(scenario, faults.RADIO_KINDS)
-        self.fault_ends: list[tuple[int, str, list[int], dict]] = []  # logged when the window closes
+        self.fault_ends: list[tuple[int, str, list[int], dict[str, Any]]] = []  # logged when the window closes
         for k in scenario.robot_ids:
             self.outbox.declare(self.keys.rx(k))
         self.outbox.declare(self.keys.radio_tick)
@@ -292,7 +292,7 @@ class RadioServer:
         return {k for k, n in zip(b.robots, b.n_tx, strict=True)
                 if self.tx_count.get((k, b.tick), 0) < min(max(n, 0), self.max_tx)}
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         return {
             "counters": dict(sorted(self.channel.counters.items())),
             "malformed": self.malformed,

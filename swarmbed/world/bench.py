@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from typing import Any
 
 from swarmbed.core import wire
 from swarmbed.core.scenario import RobotSpec, Room, Scenario
@@ -32,7 +33,7 @@ def hall(n_robots: int, seed: int = 1) -> Scenario:
     return Scenario(name=f"bench_hall_{n_robots}", room=Room(polygons=(outline,)), robots=robots, seed=seed)
 
 
-def bench_world(n_robots: int, ticks: int) -> dict:
+def bench_world(n_robots: int, ticks: int) -> dict[str, Any]:
     """Time `ticks` ticks of n hovering robots; µs per robot-tick for physics and for sensing."""
     sc = hall(n_robots)
     world = World(sc)

@@ -65,7 +65,7 @@ def vertical_contacts(
     floor_z_m: float,
     ceiling_z_m: float,
     height_m: float,
-    perch_areas: tuple,
+    perch_areas: tuple[tuple[float, float, float, float], ...],
     c: Contact,
 ) -> Touch:
     """Resolve floor and ceiling contacts of the airborne robots in place (z, vz); say who changed state.

@@ -473,7 +473,7 @@ class WorldServer:
             self.rejoined[k] = self.rejoined.get(k, 0) + 1
             self.event("rejoined", [k], reason="restarted")
 
-    def run(self) -> dict:
+    def run(self) -> dict[str, Any]:
         self.wait_for_start()
         ticks = self.sc.ticks
         t0 = time.perf_counter()

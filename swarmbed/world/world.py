@@ -130,7 +130,7 @@ class World:
         self.cmd_yaw_rad = np.zeros(n)
         self.cmd_thrust_frac = np.zeros(n)
         self.cmd_flags = np.zeros(n, dtype=np.int64)
-        self._pending: dict[int, tuple] = {}  # accepted since the last step, by robot index
+        self._pending: dict[int, tuple[float, float, float, float, int]] = {}  # accepted since the last step, by robot index
         self._tilt_limit = p.airframe.max_tilt_rad
         self._thrust_limit = p.airframe.max_thrust_frac
 
@@ -472,7 +472,7 @@ class World:
             for i, k in enumerate(self.ids)
         }
 
-    def _sense_targets(self, xyz: np.ndarray, observing: np.ndarray, rng: np.random.Generator) -> dict[int, list]:
+    def _sense_targets(self, xyz: np.ndarray, observing: np.ndarray, rng: np.random.Generator) -> dict[int, list[wire.IrDetection]]:
         """Every observer's detections of the scenario's targets (by robot index), noisy like the IR sensor.
 
         Draws come from the sensor stream only when the scenario has targets, a fixed number
@@ -505,7 +505,7 @@ class World:
             name = self.scenario.targets[j].name
             self._event("target_seen", [self.ids[i] for i in first.tolist()], self.sim_time_s, tick=self.tick,
                         target=j, name=name)
-        out: dict[int, list] = {}
+        out: dict[int, list[wire.IrDetection]] = {}
         for i, j, r, b, e in zip(oi.tolist(), ti.tolist(), range_m[ok].tolist(), bearing[ok].tolist(),
                                  elevation[ok].tolist(), strict=True):
             out.setdefault(i, []).append(wire.IrDetection(j, r, b, e))
@@ -558,7 +558,7 @@ class World:
         """(ids (N,), xyz (N, 3)) for the radio emulator's gating."""
         return self._ids.copy(), np.column_stack([self.s.xy_m, self.s.z_m])
 
-    def energy_report(self) -> dict[int, dict]:
+    def energy_report(self) -> dict[int, dict[str, float | str]]:
         b = self.battery
         return {
             k: {
