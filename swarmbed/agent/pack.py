@@ -5,7 +5,10 @@ stream), only its own frames (`robot/K/sense`, `radio/rx/K`), its own command, p
 telemetry keys, and its own liveliness token `alive/robot/K`. The process's Zenoh user
 (`pack-J`) is allowed exactly its robots' keys by the router's ACL. What the robots share
 is the process: one Zenoh session, one control thread that steps them one after another,
-one interpreter (a brain that raises ends the process, and with it every robot of the pack).
+one interpreter. A controller that raises or returns garbage flies its own robot's fail-safe
+(agent/runner.py); one that hangs past `CYCLE_BUDGET_S` is declared failed by the cycle watch,
+its robot answered with the fail-safe, and a fresh control thread steps the others (their
+frames of the stuck wake-up filed again).
 
 The control thread waits for frames; the subscribers' callbacks file the newest frame of
 each robot (realtime: a robot that falls behind flies on its newest frame, as an unpacked
@@ -29,8 +32,14 @@ import os
 import threading
 import time
 
-from swarmbed.agent.brain import Brain
-from swarmbed.agent.process import RX_WAIT_S, failsafe_telemetry, send_decision, watch_world
+from swarmbed.agent.runner import CYCLE_BUDGET_S, Runner
+from swarmbed.agent.shell import (
+    RX_WAIT_S,
+    failsafe_telemetry,
+    send_decision,
+    watch_cycles,
+    watch_world,
+)
 from swarmbed.core import bus, wire
 from swarmbed.core.outbox import Outbox
 from swarmbed.core.scenario import Scenario, agent_view
@@ -47,7 +56,7 @@ class PackedRobot:
         self.pack = pack
         self.k = k
         self.view = agent_view(pack.scenario, k)
-        self.brain = None if pack.floor else Brain(self.view)
+        self.brain = None if pack.floor else Runner(self.view)
         keys = pack.keys
         self.out_keys = (keys.tx(k), keys.cmd(k), keys.telemetry(k))
         for key in self.out_keys:
@@ -85,7 +94,7 @@ class PackedRobot:
                 packets += self.rx.pop(t)
             return packets
 
-    def cycle(self, data: bytes) -> None:
+    def cycle(self, data: bytes, generation: int = 0) -> None:
         p = self.pack
         if self.brain is None:  # the floor: one frame in, one command out
             _, tick = wire.sense_head(data)
@@ -93,10 +102,19 @@ class PackedRobot:
         else:
             sense = wire.decode(data, wire.Sense)
             tick = sense.tick
-            d = self.brain.step(sense, self.packets_for(sense))
-            send_decision(p.outbox, self.k, self.out_keys, tick, d, self.view.params.telemetry_with_cmd)
+            rx = self.packets_for(sense)
+            p.cycle_robot, p.cycle_sense, p.cycle_started_s = self, sense, time.monotonic()
+            d = self.brain.step(sense, rx)
+            with p.cycle_lock:
+                if generation != p.generation:
+                    return  # hung and replaced: too late
+                p.cycle_started_s = None
+            self.send(tick, d)
         self.last_tick = tick
         p.steps += 1
+
+    def send(self, tick: int, d) -> None:
+        send_decision(self.pack.outbox, self.k, self.out_keys, tick, d, self.view.params.telemetry_with_cmd)
 
     def close(self) -> None:
         for sub in self._subs:
@@ -128,6 +146,13 @@ class PackProcess:
         self.closed = False
         self._on_failure = None
         self.last_frame_s = time.monotonic()
+        # the cycle under way (the watch for hung controllers reads them) and the wake-up's frames
+        self.cycle_lock = threading.Lock()
+        self.cycle_robot: PackedRobot | None = None
+        self.cycle_sense: wire.Sense | None = None
+        self.cycle_started_s: float | None = None
+        self.in_hand: dict[int, bytes] = {}
+        self.generation = 0
         self.robots: dict[int, PackedRobot] = {k: PackedRobot(self, k) for k in self.ids}
         self._thread = threading.Thread(target=self._control_loop, name="pack-control", daemon=True)
 
@@ -137,23 +162,28 @@ class PackProcess:
 
     # -- the control thread -------------------------------------------------------------
 
-    def _control_loop(self) -> None:
+    def _control_loop(self, generation: int = 0) -> None:
         try:
-            while True:
+            while self.generation == generation:
                 with self.cond:
                     self.cond.wait_for(lambda: self._due() or self.closed)
-                    if self.closed:
+                    if self.closed or self.generation != generation:
                         return
                     due = self._due()
                     frames = {k: self.frames.pop(k) for k in due}  # a frozen robot's newest frame waits
                     robots = dict(self.robots)
+                    self.in_hand = frames
                 self.last_frame_s = time.monotonic()
                 for k in sorted(frames):
                     r = robots.get(k)
+                    with self.cond:
+                        if self.generation != generation:
+                            return
+                        data = frames.pop(k)
                     if r is None:
                         continue  # killed: its frames go unanswered
                     try:
-                        r.cycle(frames[k])
+                        r.cycle(data, generation)
                     except wire.WireError as exc:
                         with self.cond:
                             self.malformed += 1
@@ -163,6 +193,34 @@ class PackProcess:
             self.failed = True
             if self._on_failure is not None:
                 self._on_failure()
+
+    def check_cycle(self, now_s: float) -> None:
+        """(event loop) A controller cycle past CYCLE_BUDGET_S: that robot's controller is out and its
+        frame answered with the fail-safe; the wake-up's other frames are filed again for a fresh
+        control thread."""
+        with self.cycle_lock:
+            r, sense, started = self.cycle_robot, self.cycle_sense, self.cycle_started_s
+            if r is None or sense is None or started is None or now_s - started <= CYCLE_BUDGET_S or r.brain is None:
+                return
+            self.cycle_started_s = None
+            with self.cond:
+                self.generation += 1
+                for k, data in self.in_hand.items():
+                    self.frames.setdefault(k, data)  # a newer frame that came in since wins
+                self.in_hand = {}
+                self.cond.notify_all()
+        r.brain.fail(f"step() hung: no answer after {CYCLE_BUDGET_S:g} s", sense.tick)
+        r.send(sense.tick, r.brain.step(sense, []))
+        r.last_tick = sense.tick
+        self._thread = threading.Thread(target=self._control_loop, args=(self.generation,),
+                                        name=f"pack-control-{self.generation}", daemon=True)
+        self._thread.start()
+
+    @property
+    def controller_failed(self) -> bool:
+        with self.cond:
+            robots = list(self.robots.values())
+        return any(r.brain is not None and r.brain.failed is not None for r in robots)
 
     def _due(self) -> list[int]:
         """(lock held) robots with a frame in that are not frozen: what one wake-up steps."""
@@ -227,7 +285,11 @@ class PackProcess:
             os.set_blocking(self.control_fd, False)
             loop.add_reader(self.control_fd, self._read_faults, [])
         self._thread.start()
-        await watch_world(stop, self)
+        cycles = asyncio.ensure_future(watch_cycles(stop, self))
+        try:
+            await watch_world(stop, self)
+        finally:
+            await cycles
 
     def _failsafe_telemetry(self) -> None:
         with self.cond:

@@ -13,7 +13,12 @@ Two threads, on purpose (measured: an agent's cycle costs least this way):
     that falls behind in realtime flies on the newest frame instead of a backlog;
   - the asyncio event loop owns the process's life: signals, shut-down, and the
     failsafe report when the world falls silent.
-Radio batches arrive on a Zenoh callback that files them under a condition variable,
+The controller (agent/runner.py) is the user's: one that raises or returns garbage is
+reported and flies the fail-safe; one that hangs past `CYCLE_BUDGET_S` is caught by the
+event loop's cycle watch (`watch_cycles`), which answers the stuck frame with the fail-safe
+and starts a fresh control thread (the stuck one is abandoned: what it sends, if it ever
+returns, is dropped). The process then ends with `CONTROLLER_FAILED_EXIT` at the end of
+the run. Radio batches arrive on a Zenoh callback that files them under a condition variable,
 where a frame that was promised one waits for it. Zenoh's own I/O runs on one thread
 (`bus.one_runtime_thread`): only the control thread and the event loop put, no callback
 does. Nothing here imports the world, the radio or another robot.
@@ -27,7 +32,14 @@ import signal
 import threading
 import time
 
-from swarmbed.agent.brain import Brain
+from swarmbed.agent.runner import CONTROLLER_FAILED_EXIT, CYCLE_BUDGET_S, Runner
+from swarmbed.agent.shell import (
+    RX_WAIT_S,
+    failsafe_telemetry,
+    send_decision,
+    watch_cycles,
+    watch_world,
+)
 from swarmbed.core import bus, credentials, wire
 from swarmbed.core.outbox import Outbox
 from swarmbed.core.scenario import AgentView, agent_view, load
@@ -35,8 +47,6 @@ from swarmbed.core.shell import add_process_arguments
 
 log = logging.getLogger("swarmbed.agent")
 
-RX_WAIT_S = 2.0  # lockstep: how long a frame waits for the radio batch it was promised
-WORLD_SILENT_S = 1.0  # wall time without a sense frame before the robot reports failsafe
 
 
 def _ids(text: str) -> list[int]:
@@ -62,21 +72,6 @@ def add_arguments(p):
     add_process_arguments(p)
 
 
-def send_decision(outbox: Outbox, k: int, keys: tuple[str, str, str], tick: int, d, with_cmd: bool) -> None:
-    """A brain's decision on the bus: its packets, then its command (with its telemetry inside
-    when `with_cmd`: one message instead of two), else the telemetry after it."""
-    key_tx, key_cmd, key_tel = keys
-    send = outbox.send
-    for out in d.tx:
-        send(key_tx, wire.Tx(tick, int(out.medium), out.dest, out.payload))
-    tel = b""
-    if d.telemetry is not None and with_cmd:
-        tel = outbox.encode_for(key_tel, d.telemetry)
-    send(key_cmd, wire.Cmd(k, tick, d.pitch_rad, d.roll_rad, d.yaw_rad, d.thrust_frac, d.flags, len(d.tx), tel))
-    if d.telemetry is not None and not with_cmd:
-        send(key_tel, d.telemetry)
-
-
 class AgentProcess:
     def __init__(self, view: AgentView, run: str, session, *, floor: bool = False):
         self.view = view
@@ -84,7 +79,7 @@ class AgentProcess:
         self.name = f"robot {self.k}"
         self.keys = wire.Keys(run)
         self.floor = floor  # no brain: the messaging floor (`swarmbed bench --floor`)
-        self.brain = None if floor else Brain(view)
+        self.brain = None if floor else Runner(view)
         self.outbox = Outbox(session)
         self.cond = threading.Condition()  # guards rx, between the rx callback and the control thread
         self.rx: dict[int, list[wire.RxPacket]] = {}
@@ -95,6 +90,10 @@ class AgentProcess:
         self.failed = False
         self._on_failure = None  # set by run(): stops the event loop from the control thread
         self.last_frame_s = time.monotonic()
+        self.cycle_started_s: float | None = None  # monotonic start of the cycle under way, if any
+        self.cycle_sense: wire.Sense | None = None
+        self.generation = 0  # a fresh control thread after a hang: the old one's work is dropped
+        self._cycle_lock = threading.Lock()  # a cycle's end against the watch declaring it hung
         self._key_tx, self._key_cmd, self._key_tel = self.keys.tx(self.k), self.keys.cmd(self.k), self.keys.telemetry(self.k)
         for key in (self._key_cmd, self._key_tx, self._key_tel):
             self.outbox.declare(key)
@@ -119,9 +118,9 @@ class AgentProcess:
     def start(self) -> None:
         self._thread.start()
 
-    def _control_loop(self) -> None:
+    def _control_loop(self, generation: int = 0) -> None:
         try:
-            while (data := self._frames.recv()) is not None:
+            while self.generation == generation and (data := self._frames.recv()) is not None:
                 self.last_frame_s = time.monotonic()
                 if self.floor:
                     self._floor_cycle(data)
@@ -132,7 +131,7 @@ class AgentProcess:
                     self.malformed += 1
                     log.warning("dropped a malformed sense frame: %s", exc)
                     continue
-                self._cycle(sense)
+                self._cycle(sense, generation)
         except Exception:
             # a brain that raises is a bug: the process ends (a robot lost, which the swarm
             # survives) rather than fly on with the world holding its last command
@@ -152,12 +151,41 @@ class AgentProcess:
                 packets += self.rx.pop(t)
             return packets
 
-    def _cycle(self, sense: wire.Sense) -> None:
-        d = self.brain.step(sense, self._packets_for(sense))
+    def _cycle(self, sense: wire.Sense, generation: int = 0) -> None:
+        rx = self._packets_for(sense)
+        self.cycle_sense, self.cycle_started_s = sense, time.monotonic()
+        d = self.brain.step(sense, rx)
+        with self._cycle_lock:
+            if generation != self.generation:
+                return  # this thread hung in the controller and was replaced: its answer is too late
+            self.cycle_started_s = None
         keys = (self._key_tx, self._key_cmd, self._key_tel)
         send_decision(self.outbox, self.k, keys, sense.tick, d, self.view.params.telemetry_with_cmd)
         self.last_tick = sense.tick
         self.steps += 1
+
+    def check_cycle(self, now_s: float) -> None:
+        """(event loop) A controller cycle past CYCLE_BUDGET_S: the controller is out, the stuck
+        frame gets the fail-safe's answer, and a fresh control thread takes the next frames."""
+        with self._cycle_lock:
+            started, sense = self.cycle_started_s, self.cycle_sense
+            if started is None or sense is None or now_s - started <= CYCLE_BUDGET_S or self.brain is None:
+                return
+            self.cycle_started_s = None
+            self.generation += 1
+        self.brain.fail(f"step() hung: no answer after {CYCLE_BUDGET_S:g} s", sense.tick)
+        d = self.brain.step(sense, [])
+        keys = (self._key_tx, self._key_cmd, self._key_tel)
+        send_decision(self.outbox, self.k, keys, sense.tick, d, self.view.params.telemetry_with_cmd)
+        self.last_tick = sense.tick
+        self.steps += 1
+        self._thread = threading.Thread(target=self._control_loop, args=(self.generation,),
+                                        name=f"robot-{self.k}-control-{self.generation}", daemon=True)
+        self._thread.start()
+
+    @property
+    def controller_failed(self) -> bool:
+        return self.brain is not None and self.brain.failed is not None
 
     def _floor_cycle(self, data: bytes) -> None:
         """One frame in, one command out, nothing between: motors off, no packets, no telemetry."""
@@ -176,7 +204,11 @@ class AgentProcess:
         loop = asyncio.get_running_loop()
         self._on_failure = lambda: loop.call_soon_threadsafe(stop.set)
         self.start()
-        await watch_world(stop, self)
+        cycles = asyncio.ensure_future(watch_cycles(stop, self))
+        try:
+            await watch_world(stop, self)
+        finally:
+            await cycles
 
     def _failsafe_telemetry(self) -> None:
         self.outbox.send(self._key_tel, failsafe_telemetry(self.k, self.last_tick))
@@ -209,26 +241,12 @@ async def _main(args) -> int:
         proc.close()
         session.close()
     log.info("%s stopped after %d steps", proc.name, proc.steps)
-    return 1 if proc.failed else 0
+    if proc.failed:
+        return 1
+    return CONTROLLER_FAILED_EXIT if proc.controller_failed else 0
 
 
 def run(args) -> int:
     who = f"robot-{args.id}" if args.ids is None else f"pack-{','.join(map(str, args.ids))}"
     logging.basicConfig(level=logging.WARNING, format=f"%(asctime)s {who} %(levelname)s %(message)s")
     return asyncio.run(_main(args))
-
-
-async def watch_world(stop: asyncio.Event, agent) -> None:
-    """Until `stop`: whenever the world has been silent for WORLD_SILENT_S after `agent` stepped
-    at least once, `agent._failsafe_telemetry()` reports it (one robot, or every robot of a pack)."""
-    while not stop.is_set():
-        try:
-            await asyncio.wait_for(stop.wait(), WORLD_SILENT_S)
-        except TimeoutError:
-            if agent.steps and time.monotonic() - agent.last_frame_s > WORLD_SILENT_S:
-                agent._failsafe_telemetry()
-
-
-def failsafe_telemetry(k: int, last_tick: int) -> wire.Telemetry:
-    """Robot k's report that the world fell silent after `last_tick` (its firmware flies the fail-safe)."""
-    return wire.Telemetry(k, last_tick, 0, "failsafe", -1, [], -1, -1, -1, {"world_silent_s": WORLD_SILENT_S})

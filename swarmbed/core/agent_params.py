@@ -8,7 +8,17 @@ the default. Tilt vectors are radians of pitch/roll, distances metres, times sec
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
+
+# "package.module:ClassName", or a built-in's short name ("swarm", "paper")
+CONTROLLER_SPEC = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*|[a-z_][a-z0-9_]*)?$")
+
+
+def check_controller(spec: str, name: str) -> None:
+    """ValueError unless `spec` names a controller the way docs/controllers.md says."""
+    if not isinstance(spec, str) or not CONTROLLER_SPEC.match(spec):
+        raise ValueError(f"{name} = {spec!r}: expected 'package.module:ClassName' or a built-in's name like 'swarm'")
 
 
 @dataclass(frozen=True)
@@ -143,7 +153,25 @@ class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/
 
 
 @dataclass(frozen=True)
+class RoleControllers:
+    """`[agent.role_controller]`: a controller per starting role ("" : `[agent] controller`)."""
+
+    base: str = ""
+    beacon: str = ""
+    explorer: str = ""
+
+    def __post_init__(self):
+        for role in ("base", "beacon", "explorer"):
+            check_controller(getattr(self, role), f"role_controller.{role}")
+
+
+@dataclass(frozen=True)
 class AgentParams:
+    # The robots' controller (docs/controllers.md): "package.module:ClassName", or a built-in's
+    # short name ("swarm", "paper"); "" is the default, "swarm". A robot's own `controller`
+    # ([[robots]]) wins over its role's ([agent.role_controller]), which wins over this.
+    controller: str = ""
+    role_controller: RoleControllers = field(default_factory=RoleControllers)
     velocity: VelocityGains = field(default_factory=VelocityGains)
     yaw: YawGains = field(default_factory=YawGains)
     waypoint: WaypointGains = field(default_factory=WaypointGains)
@@ -159,3 +187,6 @@ class AgentParams:
     # (`swarmbed run --view`), which reads robot/*/telemetry, turns it off.
     telemetry_with_cmd: bool = True
     failsafe_hold_s: float = 0.5  # world or radio silent this long: hold, then land
+
+    def __post_init__(self):
+        check_controller(self.controller, "controller")

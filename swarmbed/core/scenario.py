@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from swarmbed.core.agent_params import AgentParams
+from swarmbed.core.agent_params import AgentParams, check_controller
 from swarmbed.core.radio_params import RadioParams
 from swarmbed.core.schema import ConfigError, build, to_toml
 from swarmbed.core.world_params import WorldParams
@@ -104,10 +104,12 @@ class RobotSpec:
     state: Literal["landed", "perched"] = "landed"
     nav_m: tuple[float, float, float] | None = None  # a beacon's pre-programmed navigation signal d^b, in its own frame
     scanner: bool = False  # carries the distance scanner (beacons, the paper's improvement)
+    controller: str = ""  # this robot's controller ("": its role's, else [agent] controller)
 
     def __post_init__(self):
         if self.id < 0 or self.id > 65_000:
             raise ValueError(f"robot id {self.id}: expected 0..65000")
+        check_controller(self.controller, f"robot {self.id} controller")
 
     @property
     def yaw_rad(self) -> float:
@@ -308,6 +310,7 @@ class AgentView:
     seed: int
     launch_slot: int  # this explorer's place in the launch order (0 first); -1 for beacons
     tick_s: float = TICK_S
+    controller: str = ""  # the controller it runs, "module:Class" or a built-in's name ("": the default)
 
 
 def agent_view(scenario: Scenario, k: int) -> AgentView:
@@ -321,7 +324,14 @@ def agent_view(scenario: Scenario, k: int) -> AgentView:
         params=scenario.agent,
         seed=robot_seed(scenario.seed, k),
         launch_slot=explorers.index(k) if k in explorers else -1,
+        controller=controller_of(scenario, spec),
     )
+
+
+def controller_of(scenario: Scenario, spec: RobotSpec) -> str:
+    """The controller robot `spec` runs: its own, else its role's, else [agent] controller."""
+    a = scenario.agent
+    return spec.controller or getattr(a.role_controller, spec.role) or a.controller
 
 
 def robot_seed(seed: int, k: int) -> int:

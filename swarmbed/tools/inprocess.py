@@ -1,7 +1,8 @@
 """The in-process baseline: the same pure core as a distributed run, stepped in one process.
 
-`Lockstep(scenario)` builds the `World` (world_server/world.py), one `Brain` per robot
-(agent/brain.py) and the radio `Channel` (radio_emulator/channel.py); its `step()` steps
+`Lockstep(scenario)` builds the `World` (world_server/world.py), one controller per robot
+(each robot's `[agent] controller`, loaded and checked by agent/runner.py as an agent
+process does; `controller=` overrides it for every robot) and the radio `Channel` (radio_emulator/channel.py); its `step()` steps
 them one tick with no messaging at all, in exactly the data flow of a lockstep run:
 
   tick n:
@@ -29,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarmbed.agent.brain import Brain, Decision
+from swarmbed.agent.runner import Decision, Runner
 from swarmbed.core import wire
 from swarmbed.core.scenario import TICK_S, Scenario, agent_view
 from swarmbed.radio.channel import Channel
@@ -88,10 +89,10 @@ _NOTHING: list[wire.RxPacket] = []  # no packets due (never mutated: the brain o
 class Lockstep:
     """The world, one brain per robot and the radio channel, stepped as a lockstep run steps them."""
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Scenario, controller: str | None = None):
         self.world = World(scenario)
         self.ids = self.world.ids
-        self.brains = {k: Brain(agent_view(scenario, k)) for k in self.ids}
+        self.brains = {k: Runner(agent_view(scenario, k), controller) for k in self.ids}
         self.channel = Channel(scenario.radio, scenario.room.segments, scenario.seed, robot_ids=self.ids)
         # The packets due at the next tick, per receiver: a harness may edit them (silence a robot, say).
         self.rx_due: dict[int, list[wire.RxPacket]] = {}
@@ -150,14 +151,16 @@ def run_inprocess(
     *,
     until_settled: bool = False,
     keep_telemetry: bool = False,
+    controller: str | None = None,
 ) -> InprocessResult:
     """Step `scenario` for `ticks` control ticks (default: its duration) in this process.
 
     until_settled: stop early once every explorer is perched, crashed or dead.
     keep_telemetry: keep every brain's telemetry frames (memory grows with N × ticks).
+    controller: every robot's controller instead of the scenario's ("module:Class" or a built-in's name).
     """
     ticks = scenario.ticks if ticks is None else int(ticks)
-    sim = Lockstep(scenario)
+    sim = Lockstep(scenario, controller)
     world, ids = sim.world, sim.ids
     explorers = np.array([i for i, k in enumerate(ids) if scenario.robot(k).role == "explorer"], dtype=np.intp)
 

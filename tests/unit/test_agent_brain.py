@@ -5,7 +5,7 @@ import math
 import pytest
 
 from swarmbed.agent import packets as pk
-from swarmbed.agent.brain import Brain
+from swarmbed.agent.runner import Runner
 from swarmbed.core import scenario, wire
 
 PAPER = scenario.load("paper_corridor")  # base 0 at x = 0, ceiling beacon 1 at x = 6, explorer 2 at x = 0.7
@@ -33,7 +33,7 @@ def sent(decision, cls):
 
 
 def test_base_answers_a_request_with_beta_and_its_signal():
-    base = Brain(scenario.agent_view(PAPER, 0))
+    base = Runner(scenario.agent_view(PAPER, 0))
     # the explorer 0.7 m ahead of the base: bearing 0 in the base's frame
     d = base.step(sense(0, 10, [(2, 0.7, 0.0, 0.0)]), [rx(2, 9, pk.NavRequest(), dest=0)])
     (out, info), = sent(d, pk.NavInfo)
@@ -54,7 +54,7 @@ def test_base_answers_a_request_with_beta_and_its_signal():
 
 
 def test_ceiling_beacon_flags_its_signal_as_a_perch():
-    beacon = Brain(scenario.agent_view(PAPER, 1))
+    beacon = Runner(scenario.agent_view(PAPER, 1))
     d = beacon.step(
         sense(1, 5, [(2, 1.2, math.pi, -0.8)], ceiling=0.0, flags=wire.FLAG_PERCHED), [rx(2, 4, pk.NavRequest(), dest=1)]
     )
@@ -63,7 +63,7 @@ def test_ceiling_beacon_flags_its_signal_as_a_perch():
 
 
 def test_beacons_announce_themselves():
-    base = Brain(scenario.agent_view(PAPER, 0))
+    base = Runner(scenario.agent_view(PAPER, 0))
     every = PAPER.agent.navigation.hello_every_ticks
     hellos = [t for t in range(2 * every) if sent(base.step(sense(0, t), []), pk.BeaconHello)]
     assert len(hellos) == 2
@@ -80,7 +80,7 @@ def base_seen(range_m=0.7):
 
 
 def test_explorer_asks_then_takes_off_after_its_launch_time():
-    ex = Brain(scenario.agent_view(PAPER, 2))
+    ex = Runner(scenario.agent_view(PAPER, 2))
     d = ex.step(sense(2, 0, [base_seen()]), [])
     assert d.flags == 0 and not d.tx  # it knows no beacon yet
     d = ex.step(sense(2, 1, [base_seen()]), [rx(0, 0, pk.BeaconHello(int(wire.Role.BASE)))])
@@ -100,18 +100,18 @@ def test_explorer_asks_then_takes_off_after_its_launch_time():
 
 
 def test_explorer_survives_garbage_and_counts_it():
-    ex = Brain(scenario.agent_view(PAPER, 2))
+    ex = Runner(scenario.agent_view(PAPER, 2))
     junk = [rx(0, 0, b""), rx(0, 0, b"\xff\x01"), rx(0, 0, b"\x02" * 11)]
     d = ex.step(sense(2, 1, [base_seen()]), junk)
-    assert ex.bad_packets == 3
+    assert ex.controller.bad_packets == 3
     assert d.telemetry.terms["bad_packets"] == 3.0
 
 
 def test_perched_explorer_becomes_a_beacon():
-    ex = Brain(scenario.agent_view(PAPER, 2))
+    ex = Runner(scenario.agent_view(PAPER, 2))
     d = ex.step(sense(2, 100, [], altitude=1.93, ceiling=0.0, flags=wire.FLAG_PERCHED), [])
     assert d.flags == 0
-    assert ex.role == wire.Role.BEACON
+    assert ex.controller.role == wire.Role.BEACON
     d = ex.step(sense(2, 101, [(3, 1.0, 0.0, -1.0)], ceiling=0.0, flags=wire.FLAG_PERCHED), [rx(3, 100, pk.NavRequest(), dest=2)])
     (o, info), = sent(d, pk.NavInfo)
     assert o.dest == 3 and info.beta_rad == pytest.approx(0.0, abs=1e-4)  # a static reference for robot 3
@@ -120,7 +120,7 @@ def test_perched_explorer_becomes_a_beacon():
 
 def test_same_view_same_decisions():
     def run():
-        ex = Brain(scenario.agent_view(PAPER, 2))
+        ex = Runner(scenario.agent_view(PAPER, 2))
         out = []
         for t in range(120):
             d = ex.step(
@@ -134,7 +134,7 @@ def test_same_view_same_decisions():
 
 
 def test_land_when_told():
-    ex = Brain(scenario.agent_view(PAPER, 2))
+    ex = Runner(scenario.agent_view(PAPER, 2))
     info = pk.NavInfo(0.0, (6.0, 0.0, 1.0), pk.NAV_VALID)
     t = 0
     for t in range(0, 200):  # take off and climb a little (a crude altitude ramp stands in for the world)

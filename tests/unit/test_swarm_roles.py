@@ -11,10 +11,12 @@ import numpy as np
 import pytest
 
 from swarmbed.agent import packets as pk
-from swarmbed.agent.brain import BeaconRole, Brain
+from swarmbed.agent.beacon_role import BeaconRole
 from swarmbed.agent.hop_counts import FLAG_BASE, FLAG_EDGE, FLAG_LEAVING, HopPacket
+from swarmbed.agent.runner import Runner
 from swarmbed.agent.swarm import ExplorerNavigation
-from swarmbed.agent.swarm_roles import SwarmBeaconRole, SwarmExplorerRole
+from swarmbed.agent.swarm_beacon_role import SwarmBeaconRole
+from swarmbed.agent.swarm_explorer_role import SwarmExplorerRole
 from swarmbed.core import scenario, wire
 from swarmbed.tools.inprocess import Lockstep
 from swarmbed.world.world import World
@@ -54,8 +56,8 @@ BASE_BEHIND = (0, math.hypot(4.0, PERCHED_Z_M), math.pi, -math.atan2(PERCHED_Z_M
 
 
 def test_the_base_broadcasts_its_hop_counts_over_ir_once_per_hop_period():
-    base = Brain(scenario.agent_view(HALL, 0))
-    assert isinstance(base.beacon, SwarmBeaconRole)
+    base = Runner(scenario.agent_view(HALL, 0))
+    assert isinstance(base.controller.beacon, SwarmBeaconRole)
     hops = []
     for t in range(3 * PERIOD):
         d = base.step(sense(0, t), [])
@@ -70,10 +72,10 @@ def test_the_base_broadcasts_its_hop_counts_over_ir_once_per_hop_period():
 
 
 def test_a_perched_explorer_becomes_a_beacon_with_a_computed_signal():
-    ex = Brain(scenario.agent_view(HALL, 5))
-    assert isinstance(ex.explorer, SwarmExplorerRole)
+    ex = Runner(scenario.agent_view(HALL, 5))
+    assert isinstance(ex.controller.explorer, SwarmExplorerRole)
     ex.step(perched(5, 100, [BASE_BEHIND]), [base_hops(99)])
-    assert ex.role == wire.Role.BEACON and isinstance(ex.beacon, SwarmBeaconRole)
+    assert ex.controller.role == wire.Role.BEACON and isinstance(ex.controller.beacon, SwarmBeaconRole)
     for t in range(101, 101 + 3 * PERIOD):
         d = ex.step(perched(5, t, [BASE_BEHIND]), [base_hops(t - 1)] if t % PERIOD == 0 else [])
     (_, hop), = sent(d, pk.HopCounts) or sent(ex.step(perched(5, t + 1, [BASE_BEHIND]), []), pk.HopCounts)
@@ -90,7 +92,7 @@ def test_a_perched_explorer_becomes_a_beacon_with_a_computed_signal():
 
 
 def test_the_spot_goes_to_one_explorer_at_a_time():
-    b = Brain(scenario.agent_view(HALL, 5))
+    b = Runner(scenario.agent_view(HALL, 5))
     b.step(perched(5, 0, [BASE_BEHIND]), [base_hops(0)])
     near, far = (7, 1.2, 0.1, -0.8), (8, 2.5, -0.2, -0.4)
     asks = [rx(7, 0, pk.NavRequest(), 5, wire.Medium.RADIO), rx(8, 0, pk.NavRequest(), 5, wire.Medium.RADIO)]
@@ -108,16 +110,16 @@ def test_the_spot_goes_to_one_explorer_at_a_time():
 
 
 def test_a_spot_reported_taken_is_given_up_for_the_next_direction():
-    b = Brain(scenario.agent_view(HALL, 5))
+    b = Runner(scenario.agent_view(HALL, 5))
     for t in range(2 * PERIOD):
         b.step(perched(5, t, [BASE_BEHIND]), [base_hops(t)])
-    assert b.beacon.logic.nav.direction_rad == pytest.approx(0.0)
+    assert b.controller.beacon.logic.nav.direction_rad == pytest.approx(0.0)
     # An explorer sent there found a beacon this one cannot see (behind a wall, say).
     b.step(perched(5, 2 * PERIOD, [BASE_BEHIND]), [rx(9, 0, pk.SpotTaken(0.0), 5, wire.Medium.RADIO)])
     for t in range(2 * PERIOD + 1, 4 * PERIOD):
         b.step(perched(5, t, [BASE_BEHIND]), [base_hops(t)])
-    assert b.beacon.logic.nav.perch
-    assert b.beacon.logic.nav.direction_rad == pytest.approx(math.pi / 2)  # the next cardinal, clockwise
+    assert b.controller.beacon.logic.nav.perch
+    assert b.controller.beacon.logic.nav.direction_rad == pytest.approx(math.pi / 2)  # the next cardinal, clockwise
 
 
 def test_a_taken_spot_is_one_with_a_beacon_near_it_other_than_the_reference():
@@ -132,7 +134,7 @@ def test_a_taken_spot_is_one_with_a_beacon_near_it_other_than_the_reference():
 
 
 def test_a_waiting_explorer_takes_off_only_on_a_valid_signal():
-    ex = Brain(scenario.agent_view(HALL, 1))  # launch slot 0: at first_launch_s
+    ex = Runner(scenario.agent_view(HALL, 1))  # launch slot 0: at first_launch_s
     base = (0, 1.0, math.pi, 0.0)
     start = round(HALL.agent.swarm.first_launch_s / 0.02) + 5
     for t in range(start, start + 50):
@@ -146,8 +148,8 @@ def test_a_waiting_explorer_takes_off_only_on_a_valid_signal():
 
 
 def test_paper_beacons_keep_their_pre_programmed_signal():
-    b = Brain(scenario.agent_view(PAPER, 1))
-    assert type(b.beacon) is BeaconRole
+    b = Runner(scenario.agent_view(PAPER, 1))
+    assert type(b.controller.beacon) is BeaconRole
     d = b.step(perched(1, 5, [(2, 1.2, math.pi, -0.8)]), [rx(2, 4, pk.NavRequest(), 1, wire.Medium.RADIO)])
     (_, info), = sent(d, pk.NavInfo)
     assert info.nav_m == pytest.approx(PAPER.robot(1).nav_m, abs=0.01)
@@ -178,7 +180,7 @@ def test_a_covered_tip_beacon_redeploys_it_lets_go_and_flies_as_an_explorer():
     # A beacon in a closed 2.6 m box: no empty space around it. Its one neighbour (heard, not
     # simulated) is the base, past RH_MAX, with empty space elsewhere (a demand count).
     sc = scenario.loads(BOX)
-    world, brain = World(sc), Brain(scenario.agent_view(sc, 1))
+    world, brain = World(sc), Runner(scenario.agent_view(sc, 1))
     neighbour = pk.HopCounts(1, 0, 0, FLAG_BASE, demand=5)
     leaving_at = released_at = None
     lowest = math.inf
@@ -198,7 +200,7 @@ def test_a_covered_tip_beacon_redeploys_it_lets_go_and_flies_as_an_explorer():
     p = HALL.agent.swarm
     assert leaving_at is not None and released_at is not None
     assert released_at - leaving_at == pytest.approx(p.leave_notice_s, abs=0.05)  # announced, then let go
-    assert brain.role == wire.Role.EXPLORER and isinstance(brain.explorer, SwarmExplorerRole)
+    assert brain.controller.role == wire.Role.EXPLORER and isinstance(brain.controller.explorer, SwarmExplorerRole)
     assert world.state[0] == wire.RobotState.FLYING  # flying, not falling
     # Off the ceiling and down towards cruise height, under control (with nobody answering its
     # requests here it holds where it is after a second, as any explorer without a reference does).
@@ -217,9 +219,9 @@ def test_an_explorer_whose_beacons_fall_silent_holds_then_lands_within_a_second(
         done = sim.step()
         if silent_from is not None:
             d = done.decisions[1]
-            modes.append((done.senses[1].sim_time_s - silent_from, d.telemetry.mode, brain.explorer.mode))
+            modes.append((done.senses[1].sim_time_s - silent_from, d.telemetry.mode, brain.controller.explorer.mode))
             h_ref.append(d.telemetry.terms.get("h_ref_m", math.nan))
-        if silent_from is None and brain.explorer.mode == "waypoint" and world.s.z_m[1] > 0.9:
+        if silent_from is None and brain.controller.explorer.mode == "waypoint" and world.s.z_m[1] > 0.9:
             silent_from = world.sim_time_s  # the radio (and the IR hop packets) go silent from here
         if silent_from is not None and any(e.kind == "landed" and e.robots == [1] for e in done.events):
             landed_after_s = world.sim_time_s - silent_from

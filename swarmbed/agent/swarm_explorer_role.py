@@ -1,21 +1,4 @@
-"""The swarm side of the robot's roles (Sect. III-B): the flight roles of agent/brain.py, driven by agent/swarm.py.
-
-`SwarmBeaconRole` is a perched beacon (or the base) that runs `BeaconLogic` every tick:
-
-  1. the `HopCounts` packets it heard (over `ir`, sender ids as the radio stamped them)
-     go into its neighbour table; its sense frame labels its surroundings;
-  2. every hop period it broadcasts its own hop counts over `ir` (line of sight, like the
-     paper's IR sensor carries them);
-  3. it answers explorers as a `BeaconRole` does (β and d^b in a `NavInfo`), with d^b the
-     swarm's navigation signal: the expansion spot (perch there), the neighbour downhill
-     on the reverse or demand gradient (fly on), or nothing (hold). A spot goes to one
-     explorer at a time (the nearest that asks; the others hear "no signal" and wait),
-     and a spot an explorer reports taken (`SpotTaken`: a beacon hangs there that this
-     one cannot see) is given up;
-  4. when `BeaconLogic` says redeploy, it lets go of the ceiling with its motors at hover
-     thrust (`released`), and the brain turns it into an explorer.
-
-A beacon that sees a target (`Sense.targets`) is a source of the event gradient.
+"""The swarm's explorer role (Sect. III-B): the paper's explorer (agent/explorer_role.py) with the swarm's rules.
 
 `SwarmExplorerRole` is the goal-directed flight of `ExplorerRole` with the swarm's rules:
 
@@ -51,18 +34,16 @@ import numpy as np
 from swarmbed.agent import packets as pk
 from swarmbed.agent import sectors
 from swarmbed.agent.beacon_selection import Sighting
-from swarmbed.agent.brain import BeaconRole, ExplorerRole, Heard, Outgoing, RoleOutput
+from swarmbed.agent.explorer_role import AIRBORNE, ExplorerRole, M
 from swarmbed.agent.frames import rot_z
-from swarmbed.agent.hop_counts import FLAG_LEAVING, UNKNOWN, HopPacket
-from swarmbed.agent.swarm import BeaconLogic, BeaconOutput, ExplorerNavigation
+from swarmbed.agent.hop_counts import FLAG_LEAVING
+from swarmbed.agent.role_io import Heard, Outgoing, RoleOutput
+from swarmbed.agent.swarm import ExplorerNavigation
+from swarmbed.agent.swarm_beacon_role import hop_packets
 from swarmbed.core import wire
-from swarmbed.core.agent_params import AgentParams
 from swarmbed.core.scenario import AgentView
 
 QUIET_BEFORE_LAUNCH_S = 1.0  # a waiting explorer starts asking its reference this long before its launch
-ASSIGNMENT_S = 20.0  # an explorer that has not perched on its spot this long makes way for another
-HOVER_THRUST = 1.0  # thrust fraction at the release tick: the altitude controller takes over the next one
-AIRBORNE = ("takeoff", "waypoint", "perch_climb", "hold")
 NAV_REQUEST = pk.NavRequest().encode()
 SPOT_REPORT_S = 1.0  # blocked at a taken spot this long, an explorer tells its guide (and again each period)
 REJOIN_M = 1.5  # farther than this off a beacon's leg, an explorer flies to the beacon first...
@@ -72,16 +53,9 @@ FIX_GAP_RESET_TICKS = 25  # no fix for this long (0.5 s): the position filter st
 # kept: in a crowd the shared IR channel shows each robot only every ceil(m / 13) cycles, and
 # choosing again every cycle would flip between beacons seen in alternate cycles.
 REF_HOLD_TICKS = 10
-
-
-def hop_packets(heard: list[Heard]) -> list[HopPacket]:
-    """The hop-count packets among those heard, as `HopPacket`s with the radio's sender id."""
-    out = []
-    for h in heard:
-        p = h.packet
-        if isinstance(p, pk.HopCounts):
-            out.append(HopPacket(h.sender_id, p.fwd, p.rev, p.demand, p.event, p.flags))
-    return out
+# What its telemetry says instead of the flight mode while the swarm's rules fly it:
+FAILSAFE = "failsafe"  # nothing heard from any beacon: holding, then landing
+IDLE = "idle"  # landed (or landing) for want of a signal
 
 
 def distance_to_leg_m(p_b, d_b) -> float:
@@ -91,92 +65,6 @@ def distance_to_leg_m(p_b, d_b) -> float:
     n2 = float(d @ d)
     t = 0.0 if n2 < 1e-12 else min(max(float(p @ d) / n2, 0.0), 1.0)
     return float(np.hypot(*(p - t * d)))
-
-
-def telemetry_count(v: int) -> int:
-    """A hop count for telemetry: -1 when unknown."""
-    return -1 if v == UNKNOWN else int(v)
-
-
-class SwarmBeaconRole:
-    """A perched beacon or the base running the swarm behaviour; `BeaconRole` answers the explorers."""
-
-    def __init__(self, robot_id: int, role: wire.Role, params: AgentParams):
-        self.id = robot_id
-        self.role = role
-        self.params = params
-        self.logic = BeaconLogic(
-            robot_id, params.swarm, is_base=role == wire.Role.BASE, cruise_m=params.altitude.cruise_m
-        )
-        self.answers = BeaconRole(robot_id, role, params, lambda sense: self.logic.nav.as_nav())
-        self.last: BeaconOutput | None = None
-        self.released = False  # it let go of the ceiling this tick: the brain makes it an explorer
-        self.assignee = -1  # the explorer the expansion spot is for now, or -1
-        self.assigned_s = 0.0
-        self.passed_over: dict[int, float] = {}  # explorers whose assignment ran out, and when
-
-    def step(self, sense: wire.Sense, heard: list[Heard]) -> RoleOutput:
-        perched_or_base = self.role == wire.Role.BASE or bool(sense.flags & wire.FLAG_PERCHED)
-        for h in heard:
-            if isinstance(h.packet, pk.SpotTaken):
-                self.logic.note_spot_taken(h.packet.direction_rad)
-        s = self.logic.step(sense, hop_packets(heard), target_seen=perched_or_base and bool(sense.targets))
-        self.last = s
-        out = self.answers.step(sense, heard)  # its NavInfo carries this tick's d^b
-        self._one_explorer_per_spot(sense, s, out)
-        if s.hop is not None:
-            packet = pk.HopCounts(s.hop.fwd, s.hop.rev, s.hop.event, s.hop.flags, demand=s.hop.demand)
-            out.tx.append(Outgoing(wire.Medium.IR, wire.BROADCAST, packet.encode()))
-        out.mode = s.mode
-        out.terms.update(
-            {
-                "nav_kind": {"expand": 1.0, "pass": 2.0}.get(s.nav.kind, 0.0),
-                "nav_via": float(s.nav.via_id),
-                "nav_dir_rad": math.nan if s.nav.direction_rad is None else s.nav.direction_rad,
-                "hops_demand": float(telemetry_count(s.demand)),
-                "neighbours": float(len(self.logic.hops.neighbours.by_id)),
-                "holes": float(len(self.logic.holes)),
-            }
-        )
-        if s.redeploy and sense.flags & wire.FLAG_PERCHED:
-            out.flags = wire.CMD_MOTORS_ON | wire.CMD_RELEASE
-            out.thrust_frac = HOVER_THRUST
-            self.released = True
-        return out
-
-    def _one_explorer_per_spot(self, sense: wire.Sense, s: BeaconOutput, out: RoleOutput) -> None:
-        """The spot goes to one explorer at a time: the others hear "no signal" and wait.
-
-        Several explorers sent to one spot jam there (they keep each other off it); the one
-        this beacon sees nearest keeps the spot until it stops asking (it perched, or went
-        elsewhere), then the next one gets the beacon's next signal.
-        """
-        now = sense.sim_time_s
-        if not s.nav.perch:
-            self.assignee = -1
-            return
-        asking = self.answers.requests
-        if self.assignee >= 0 and now - self.assigned_s > ASSIGNMENT_S:
-            self.passed_over[self.assignee] = now  # it had its chance: the others go first for a while
-            self.assignee = -1
-        if self.assignee not in asking:
-            ranges = {
-                d.emitter_id: d.range_m
-                for d in sense.detections
-                if d.emitter_id in asking and now - self.passed_over.get(d.emitter_id, -math.inf) > ASSIGNMENT_S
-            }
-            self.assignee = min(ranges, key=lambda k: (ranges[k], k)) if ranges else -1
-            self.assigned_s = now
-        out.terms["assignee"] = float(self.assignee)
-        for i, o in enumerate(out.tx):
-            if o.dest != self.assignee and o.dest != wire.BROADCAST and o.payload[0] == pk.NavInfo.TYPE:
-                info = pk.decode(o.payload)
-                out.tx[i] = Outgoing(o.medium, o.dest, pk.NavInfo(info.beta_rad, (0.0, 0.0, 0.0), 0).encode())
-
-    def hops(self) -> tuple[int, int, int]:
-        """(forwards, reverse, event) for telemetry, -1 unknown."""
-        h = self.logic.hops
-        return telemetry_count(h.fwd), telemetry_count(h.rev), telemetry_count(h.event)
 
 
 class SwarmExplorerRole(ExplorerRole):
@@ -204,7 +92,7 @@ class SwarmExplorerRole(ExplorerRole):
         """The explorer of a beacon that let go of the ceiling at `sense`: flying, headed down to cruise height."""
         role = cls(view, rng)
         role.launch_s = sense.sim_time_s
-        role.mode = "takeoff"  # airborne already: on to its waypoints as soon as a reference answers
+        role.mode = M.TAKEOFF  # airborne already: on to its waypoints as soon as a reference answers
         role.h_target = role.params.altitude.cruise_m
         role.h_ref = sense.altitude_m
         role.altitude.reset()
@@ -298,20 +186,21 @@ class SwarmExplorerRole(ExplorerRole):
         silent_s = now - self.last_heard_s
         advice = self.swarm.step(sense, hop_packets(heard))
         self._fail_safe(silent_s, sense.altitude_m)
-        if self.mode == "down" and (self.idle_landed or self.failsafe) and self._signal_valid(sense.tick):
+        if self.mode == M.DOWN and (self.idle_landed or self.failsafe) and self._signal_valid(sense.tick):
             # Landed for want of work, or for want of any beacon (its own was lost under it),
             # and now a beacon signals a way to empty space: go again.
-            self.mode, self.land_requested, self.idle_landed, self.failsafe = "landed", False, False, False
+            self.enter(M.LANDED)
+            self.land_requested, self.idle_landed, self.failsafe = False, False, False
             self.launch_s = now
         out = super().step(sense, heard)
         self._idle(sense)
         self._report_taken_spot(sense, out)
-        if self.mode == "landed" and now < self.launch_s - QUIET_BEFORE_LAUNCH_S:
+        if self.mode == M.LANDED and now < self.launch_s - QUIET_BEFORE_LAUNCH_S:
             out.tx = [o for o in out.tx if o.payload != NAV_REQUEST]
-        if self.failsafe and self.mode not in ("crashed", "perched"):
-            out.mode = "failsafe"
-        elif self.idle_landed and self.mode in ("landing", "down"):
-            out.mode = "idle"
+        if self.failsafe and self.mode not in (M.CRASHED, M.PERCHED):
+            out.mode = FAILSAFE
+        elif self.idle_landed and self.mode in (M.LANDING, M.DOWN):
+            out.mode = IDLE
         out.terms.update(
             {
                 "head_for": float(advice.head_for),
@@ -354,26 +243,26 @@ class SwarmExplorerRole(ExplorerRole):
             return
         if not self.failsafe:
             self.failsafe = True
-            self.mode = "hold"
+            self.enter(M.HOLD)
             self.h_ref = self.h_target = altitude_m
         if silent_s >= 2 * self.failsafe_s:
             self.land_requested = True
 
     def _transitions(self, sense: wire.Sense, now: float, fix: bool, altitude: float) -> None:
-        if self.mode == "landed" and not self.land_requested and not self._signal_valid(sense.tick):
+        if self.mode == M.LANDED and not self.land_requested and not self._signal_valid(sense.tick):
             return  # no take-off on an old signal: the base has nothing for it (yet)
-        was_climbing = self.mode == "perch_climb"
+        was_climbing = self.mode == M.PERCH_CLIMB
         super()._transitions(sense, now, fix, altitude)
-        if self.failsafe and self.mode == "waypoint":
-            self.mode = "hold"  # a stale fix does not end a fail-safe hold
+        if self.failsafe and self.mode == M.WAYPOINT:
+            self.enter(M.HOLD)  # a stale fix does not end a fail-safe hold
         self.spot_blocked_by = self._perch_spot_taken(sense)
         near_m = self.perch_near_m * (2.0 if was_climbing else 1.0)  # hysteresis: a gust does not stop a climb
         far = self._swarm_ref() and not self._near_spot(near_m)
-        if self.mode == "perch_climb" and (self.spot_blocked_by >= 0 or far):
+        if self.mode == M.PERCH_CLIMB and (self.spot_blocked_by >= 0 or far):
             # Someone perched there first: stay at flight height until the reference
             # beacon, which hears the newcomer, signals a new spot or the way on. Or not
             # there yet: a beacon that perches short of its spot bends the lattice.
-            self.mode = "waypoint"
+            self.enter(M.WAYPOINT)
             self.h_ref = min(self.h_ref, max(altitude, self.params.altitude.cruise_m))
 
     def _swarm_ref(self) -> bool:

@@ -1,0 +1,57 @@
+"""What the two agent shells share (agent/process.py: one robot; agent/pack.py: several).
+
+Sending one cycle's decision on the bus, the watch on the world's silence (the fail-safe
+report), and the watch on hung controller cycles.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+from swarmbed.core import wire
+from swarmbed.core.outbox import Outbox
+
+RX_WAIT_S = 2.0  # lockstep: how long a frame waits for the radio batch it was promised
+WORLD_SILENT_S = 1.0  # wall time without a sense frame before the robot reports failsafe
+
+
+def send_decision(outbox: Outbox, k: int, keys: tuple[str, str, str], tick: int, d, with_cmd: bool) -> None:
+    """A brain's decision on the bus: its packets, then its command (with its telemetry inside
+    when `with_cmd`: one message instead of two), else the telemetry after it."""
+    key_tx, key_cmd, key_tel = keys
+    send = outbox.send
+    for out in d.tx:
+        send(key_tx, wire.Tx(tick, int(out.medium), out.dest, out.payload))
+    tel = b""
+    if d.telemetry is not None and with_cmd:
+        tel = outbox.encode_for(key_tel, d.telemetry)
+    send(key_cmd, wire.Cmd(k, tick, d.pitch_rad, d.roll_rad, d.yaw_rad, d.thrust_frac, d.flags, len(d.tx), tel))
+    if d.telemetry is not None and not with_cmd:
+        send(key_tel, d.telemetry)
+
+
+async def watch_world(stop: asyncio.Event, agent) -> None:
+    """Until `stop`: whenever the world has been silent for WORLD_SILENT_S after `agent` stepped
+    at least once, `agent._failsafe_telemetry()` reports it (one robot, or every robot of a pack)."""
+    while not stop.is_set():
+        try:
+            await asyncio.wait_for(stop.wait(), WORLD_SILENT_S)
+        except TimeoutError:
+            if agent.steps and time.monotonic() - agent.last_frame_s > WORLD_SILENT_S:
+                agent._failsafe_telemetry()
+
+
+async def watch_cycles(stop: asyncio.Event, agent) -> None:
+    """Until `stop`: ten times a second, `agent.check_cycle(now)` (a controller that hangs is caught
+    within CYCLE_BUDGET_S + 0.1 s)."""
+    while not stop.is_set():
+        try:
+            await asyncio.wait_for(stop.wait(), 0.1)
+        except TimeoutError:
+            agent.check_cycle(time.monotonic())
+
+
+def failsafe_telemetry(k: int, last_tick: int) -> wire.Telemetry:
+    """Robot k's report that the world fell silent after `last_tick` (its firmware flies the fail-safe)."""
+    return wire.Telemetry(k, last_tick, 0, "failsafe", -1, [], -1, -1, -1, {"world_silent_s": WORLD_SILENT_S})
