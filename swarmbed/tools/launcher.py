@@ -39,6 +39,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from swarmbed.core import bus, credentials, faults, shutdown, wire
+from swarmbed.core.agent_params import RoleControllers, check_controller
 from swarmbed.core.scenario import TICK_HZ, Scenario, load
 from swarmbed.core.schema import ConfigError
 from swarmbed.tools import cli_types, rundir
@@ -88,6 +89,11 @@ def add_arguments(p):
                    help="allow swarms of up to N robots, above what this machine is judged to hold "
                         "(see `swarm_size_limit`): at your own risk")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--controller", default=None, metavar="SPEC",
+                   help="every robot's controller, 'package.module:ClassName' or a built-in ('swarm', 'paper'); "
+                        "overrides the scenario's [agent] controller (docs/controllers.md)")
+    p.add_argument("--controller-path", action="append", default=[], metavar="DIR",
+                   help="a folder the agents import controllers from (repeatable): SWARMBED_CONTROLLER_PATH")
 
 
 def resolve(
@@ -98,8 +104,12 @@ def resolve(
     duration_s: float | None = None,
     launch_interval_s: float | None = None,
     pack: int | None = None,
+    controller: str | None = None,
 ) -> Scenario:
-    """The scenario with the command line's overrides applied (what the run folder keeps)."""
+    """The scenario with the command line's overrides applied (what the run folder keeps).
+
+    `controller` is every robot's: it replaces [agent] controller, and the role's and robots'
+    own choices too (the command line says what runs)."""
     sc = scenario
     if robots is not None:
         sc = sc.with_robot_count(robots)
@@ -121,7 +131,28 @@ def resolve(
         if pack < 1:
             raise ConfigError(f"--pack {pack}: expected at least 1 robot per process")
         changes["pack"] = pack
+    if controller is not None:
+        try:
+            check_controller(controller, "--controller")
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        agent = changes.get("agent", sc.agent)
+        changes["agent"] = replace(agent, controller=controller, role_controller=RoleControllers())
+        changes["robots"] = tuple(replace(r, controller="") for r in sc.robots)
     return sc.replace(**changes) if changes else sc
+
+
+def controller_path(folders: list[str]) -> str:
+    """SWARMBED_CONTROLLER_PATH for the agents: the folders of --controller-path, absolute, then
+    what the environment had."""
+    out = []
+    for f in folders:
+        d = Path(f).expanduser().resolve()
+        if not d.is_dir():
+            raise ConfigError(f"--controller-path {f}: no such folder")
+        out.append(str(d))
+    before = os.environ.get("SWARMBED_CONTROLLER_PATH", "")
+    return os.pathsep.join(out + ([before] if before else []))
 
 
 def free_port() -> int:
@@ -198,6 +229,7 @@ class LocalRun:
     view_url: str | None = None  # the viewer to stream to (--view web: the web viewer's proxy)
     run_name: str | None = None
     floor: bool = False  # agents with no brain (`swarmbed bench --floor`): the messaging floor
+    controller_path: str = ""  # SWARMBED_CONTROLLER_PATH for the agents (`controller_path()`)
     children: dict[str, Child] = field(default_factory=dict)
     process_stats: dict[str, dict] = field(default_factory=dict)
 
@@ -229,6 +261,8 @@ class LocalRun:
         self.session = None
         self.py = [sys.executable, "-m", "swarmbed.cli"]
         self.env = dict(os.environ, PYTHONUNBUFFERED="1", RUST_LOG=os.environ.get("RUST_LOG", "error"))
+        if self.controller_path:
+            self.env["SWARMBED_CONTROLLER_PATH"] = self.controller_path
         self.controls: list[wire.Control] = []
 
     # -- processes -------------------------------------------------------------------
@@ -734,7 +768,8 @@ def plan_runs(args) -> tuple[Path, list[tuple[Path, Scenario]]]:
                 parts = ([f"robots-{n}"] if n is not None else []) + ([f"li-{li:g}"] if li is not None else [])
                 point = out / "_".join(parts)
             for t in range(args.trials):
-                sc = resolve(base, n, seed0 + t, args.clock, args.duration, li, getattr(args, "pack", None))
+                sc = resolve(base, n, seed0 + t, args.clock, args.duration, li, getattr(args, "pack", None),
+                             getattr(args, "controller", None))
                 path = point / f"trial-{t + 1:02d}" if args.trials > 1 else point
                 check_out(path)
                 if getattr(args, "backend", "local") == "local":
@@ -818,7 +853,8 @@ def _run(args, view_url: str | None = None) -> int:
         if len(runs) > 1:
             print(f"[{i + 1}/{len(runs)}] {sc.name} seed {sc.seed}, {len(sc.robot_ids)} robots → {path}", file=sys.stderr)
         lr = LocalRun(sc, path, listen=args.listen, progress=not args.quiet and sys.stderr.isatty(),
-                      view=bool(args.view), view_url=view_url)
+                      view=bool(args.view), view_url=view_url,
+                      controller_path=controller_path(getattr(args, "controller_path", [])))
         summary = lr.execute()
         line = _one_line(summary)
         print(line, file=sys.stderr if len(runs) > 1 else sys.stdout)
