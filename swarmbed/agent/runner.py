@@ -128,8 +128,8 @@ def check(cmd: object) -> Command:
         if not isinstance(o, Outgoing):
             raise ControllerError(f"Command.tx holds a {type(o).__name__}: expected Outgoing packets")
         if not isinstance(o.payload, bytes) or not 1 <= len(o.payload) <= MAX_PAYLOAD_BYTES:
-            raise ControllerError(f"Outgoing payload of {f"{len(o.payload)} bytes" if isinstance(o.payload, bytes) else type(o.payload).__name__}"
-                                  f": expected 1 .. {MAX_PAYLOAD_BYTES} bytes")
+            size = f"{len(o.payload)} bytes" if isinstance(o.payload, bytes) else type(o.payload).__name__
+            raise ControllerError(f"Outgoing payload of {size}: expected 1 .. {MAX_PAYLOAD_BYTES} bytes")
         if o.medium not in (wire.Medium.RADIO, wire.Medium.IR):
             raise ControllerError(f"Outgoing.medium = {o.medium!r}: expected wire.Medium.RADIO or IR")
         if not isinstance(o.dest, int) or not (o.dest == wire.BROADCAST or 0 <= o.dest <= _MAX_ID):

@@ -103,7 +103,7 @@ def test_a_failing_controller_is_reported_and_its_robot_lands(tmp_path, pack):
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads((out / "summary.json").read_text())
     log = read_run(out / "run.mcap")
-    for k, reason in REASONS.items():
+    for k in REASONS:
         track = log.truth[k]
         fail_at = int(np.argmax(track.tick >= 150))  # FAIL_S = 3 s
         assert track.state[fail_at] == wire.RobotState.FLYING, f"robot {k} was not flying when its controller failed"
