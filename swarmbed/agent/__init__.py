@@ -30,7 +30,7 @@ the roles of the built-in controllers, one a module:
   beacon_role          the paper's beacon: answers explorers with β and d^b
   explorer_role        the paper's explorer: its modes and their one transition table
   swarm_beacon_role    a beacon running the swarm (hop counts, expansion, redeployment)
-  swarm_explorer_role  an explorer following the swarm's gradients, failing safe
+  swarm_explorer_role  the swarm's rules for that explorer (gradients, free spots, fail-safe)
   role_io              what a role hears and returns
 and around them:
   packets              every robot-to-robot packet of the built-ins (≤ 10 bytes)

@@ -33,7 +33,7 @@ from swarmbed.agent.controller import Command, Robot
 from swarmbed.agent.explorer_role import ExplorerRole
 from swarmbed.agent.role_io import Heard, RoleOutput
 from swarmbed.agent.swarm_beacon_role import SwarmBeaconRole
-from swarmbed.agent.swarm_explorer_role import SwarmExplorerRole
+from swarmbed.agent.swarm_explorer_role import released, swarm_explorer
 from swarmbed.core import wire
 
 ROLE_OF = {"base": wire.Role.BASE, "beacon": wire.Role.BEACON, "explorer": wire.Role.EXPLORER}
@@ -69,10 +69,10 @@ def _swarm_or_static_beacon(view: Robot, role: wire.Role) -> Role:
 
 
 SWARM_ROLES = Roles(
-    explorer=SwarmExplorerRole,
+    explorer=swarm_explorer,
     beacon=_swarm_or_static_beacon,
     perched=lambda view: SwarmBeaconRole(view.robot_id, wire.Role.BEACON, view.params),
-    released=SwarmExplorerRole.released,
+    released=released,
 )
 PAPER_ROLES = Roles(
     explorer=ExplorerRole,

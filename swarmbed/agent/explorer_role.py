@@ -6,8 +6,10 @@ holds it → perched, when it becomes a beacon. Its modes are `Mode`; every chan
 goes through `ExplorerRole.enter`, which checks it against the one table of allowed
 transitions (`TRANSITIONS`).
 
-The swarm's explorer (agent/swarm_explorer_role.py) builds on it. Randomness (the loiter
-times) comes from the generator it is given; time from the sense frames.
+A variant of the explorer is not a subclass: it is the `ExplorerRules` the role is given,
+called at the named points of each cycle (the paper's own rules are the no-ops of the
+base class; the swarm's are agent/swarm_explorer_role.py). Randomness (the loiter times)
+comes from the generator it is given; time from the sense frames.
 """
 
 from __future__ import annotations
@@ -72,6 +74,54 @@ class TransitionError(RuntimeError):
 _NAV_REQUEST = pk.NavRequest().encode()  # the same bytes every time: encoded once
 
 
+class ExplorerRules:
+    """Where a variant changes the paper's explorer: each method is called at one point of
+    `ExplorerRole.step`, with the explorer, and does nothing here (the paper's own rules)."""
+
+    def before_step(self, ex: ExplorerRole, sense: wire.Sense, heard: list[Heard]) -> None:
+        """First thing in a cycle."""
+
+    def after_step(self, ex: ExplorerRole, sense: wire.Sense, out: RoleOutput) -> None:
+        """Last thing in a cycle, with its output (which it may change)."""
+
+    def before_hearing(self, ex: ExplorerRole, heard: list[Heard], tick: int) -> None:
+        """Before the explorer notes the beacons it heard (hellos, NavInfo) and forgets the silent ones."""
+
+    def after_hearing(self, ex: ExplorerRole, heard: list[Heard], tick: int) -> None:
+        """After it has."""
+
+    def sightings(self, ex: ExplorerRole, sense: wire.Sense, seen: dict[int, Sighting]) -> dict[int, Sighting]:
+        """The beacons in sight that may be its reference this cycle."""
+        return seen
+
+    def keep_reference(self, ex: ExplorerRole, sightings: dict[int, Sighting], tick: int) -> bool:
+        """True: keep the reference this cycle without choosing again."""
+        return False
+
+    def before_switch(self, ex: ExplorerRole) -> None:
+        """Before it switches to a new reference beacon."""
+
+    def after_switch(self, ex: ExplorerRole, info: pk.NavInfo) -> None:
+        """After it has, with the new reference's NavInfo."""
+
+    def adopt(self, ex: ExplorerRole, info: pk.NavInfo, p_b: np.ndarray) -> bool:
+        """True: the rules took care of a NavInfo's leg (the explorer does not adopt it)."""
+        return False
+
+    def measured(self, ex: ExplorerRole, k: int, p_b: np.ndarray) -> None:
+        """After a position fix p_b in beacon k's frame."""
+
+    def before_transitions(self, ex: ExplorerRole, sense: wire.Sense) -> bool:
+        """False: no change of mode this cycle."""
+        return True
+
+    def after_transitions(self, ex: ExplorerRole, sense: wire.Sense, altitude_m: float) -> None:
+        """After the explorer's own changes of mode."""
+
+
+PAPER_RULES = ExplorerRules()
+
+
 @dataclass
 class _BeaconNote:
     """What an explorer knows of one beacon: when it last heard of it, its last NavInfo, its height."""
@@ -86,7 +136,8 @@ class _BeaconNote:
 class ExplorerRole:
     """Goal-directed flight (Sect. III-A) from take-off to perching."""
 
-    def __init__(self, view: AgentView, rng: np.random.Generator):
+    def __init__(self, view: AgentView, rng: np.random.Generator, rules: ExplorerRules = PAPER_RULES):
+        self.rules = rules
         self.id = view.robot_id
         self.params = p = view.params
         self.nav = p.navigation
@@ -126,7 +177,8 @@ class ExplorerRole:
 
     # -- helpers ---------------------------------------------------------------------
 
-    def _note(self, k: int, tick: int) -> _BeaconNote:
+    def note(self, k: int, tick: int) -> _BeaconNote:
+        """What it knows of beacon k, heard of at `tick`."""
         note = self.beacons.get(k)
         if note is None:
             note = self.beacons[k] = _BeaconNote(tick)
@@ -134,11 +186,12 @@ class ExplorerRole:
         return note
 
     def _hear(self, heard: list[Heard], tick: int) -> None:
+        self.rules.before_hearing(self, heard, tick)
         for h in heard:
             if isinstance(h.packet, pk.BeaconHello):
-                self._note(h.sender_id, tick)
+                self.note(h.sender_id, tick)
             elif isinstance(h.packet, pk.NavInfo):
-                note = self._note(h.sender_id, tick)
+                note = self.note(h.sender_id, tick)
                 if h.tick_sent >= note.info_tick:
                     note.info, note.info_tick = h.packet, h.tick_sent
             elif isinstance(h.packet, pk.Land):
@@ -149,6 +202,7 @@ class ExplorerRole:
                 self.ref = None
             if self.pending == k:
                 self.pending = None
+        self.rules.after_hearing(self, heard, tick)
 
     def _sightings(self, sense: wire.Sense, altitude_m: float) -> dict[int, Sighting]:
         out = {}
@@ -162,9 +216,11 @@ class ExplorerRole:
             note.height_n += 1
             w = max(1.0 / note.height_n, self.nav.beacon_height_lowpass_min)
             note.height_m = h if note.height_m is None else note.height_m + w * (h - note.height_m)
-        return out
+        return self.rules.sightings(self, sense, out)
 
     def _choose_reference(self, sightings: dict[int, Sighting], tick: int) -> int | None:
+        if self.rules.keep_reference(self, sightings, tick):
+            return self.ref
         return select_reference(
             self.ref,
             list(sightings.values()),
@@ -173,7 +229,8 @@ class ExplorerRole:
             max_elevation_rad=self.nav.overhead_max_elevation_rad,
         )
 
-    def _fresh_info(self, k: int | None, tick: int) -> pk.NavInfo | None:
+    def fresh_info(self, k: int | None, tick: int) -> pk.NavInfo | None:
+        """Beacon k's newest NavInfo, if it is recent enough to use."""
         note = self.beacons.get(k) if k is not None else None
         if note is None or note.info is None or tick - note.info_tick > self.nav.beta_max_age_ticks:
             return None
@@ -191,10 +248,12 @@ class ExplorerRole:
         # The height in the beacon frame from the altimeter and the beacon's mean height:
         # far less noisy than r·sin(elevation) at several metres.
         p[2] = altitude_m - self.beacons[k].height_m
+        self.rules.measured(self, k, p)
         return d, p
 
     def _switch(self, k: int, s: Sighting, info: pk.NavInfo, altitude_m: float) -> None:
         """Reference beacon k from now on: its frame, its waypoint set, velocity carried over."""
+        self.rules.before_switch(self)
         d, p = self._measure(k, s, info, altitude_m)
         if self.ref is not None and self.position.ready:
             rot = rot_z(d - self.delta)[:2, :2]  # old beacon frame -> new beacon frame
@@ -210,8 +269,15 @@ class ExplorerRole:
         self.ref, self.pending, self.delta = k, None, d
         self.adopted = None
         self._adopt_if_new(info, p)
+        self.rules.after_switch(self, info)
 
     def _adopt_if_new(self, info: pk.NavInfo, p_b: np.ndarray) -> None:
+        if self.rules.adopt(self, info, p_b):
+            return
+        self.adopt_leg(info, p_b)
+
+    def adopt_leg(self, info: pk.NavInfo, p_b: np.ndarray) -> None:
+        """Fly the leg of a valid NavInfo from p_b, unless it is the one it flies already."""
         if not info.valid:
             return
         key = (self.ref, tuple(round(c, 2) for c in info.nav_m), info.flags)
@@ -222,6 +288,12 @@ class ExplorerRole:
     # -- one cycle -------------------------------------------------------------------
 
     def step(self, sense: wire.Sense, heard: list[Heard]) -> RoleOutput:
+        self.rules.before_step(self, sense, heard)
+        out = self._fly(sense, heard)
+        self.rules.after_step(self, sense, out)
+        return out
+
+    def _fly(self, sense: wire.Sense, heard: list[Heard]) -> RoleOutput:
         tick, now = sense.tick, sense.sim_time_s
         self._hear(heard, tick)
         out = RoleOutput()
@@ -251,14 +323,14 @@ class ExplorerRole:
         if any(o.dest in (self.ref, self.pending) for o in out.tx):
             self.last_request_tick = tick
         if self.pending is not None and self.pending in sightings:
-            info = self._fresh_info(self.pending, tick)
+            info = self.fresh_info(self.pending, tick)
             if info is not None:
                 self._switch(self.pending, sightings[self.pending], info, altitude)
                 out.terms["switched"] = 1.0
 
         # -- this cycle's fix in the reference frame --
         fix = False
-        info = self._fresh_info(self.ref, tick)
+        info = self.fresh_info(self.ref, tick)
         if self.ref in sightings and info is not None and self.beacons[self.ref].height_m is not None:
             d, p_meas = self._measure(self.ref, sightings[self.ref], info, altitude)
             self.delta = d
@@ -336,6 +408,11 @@ class ExplorerRole:
             self.mode = mode
 
     def _transitions(self, sense: wire.Sense, now: float, fix: bool, altitude: float) -> None:
+        if self.rules.before_transitions(self, sense):
+            self._own_transitions(sense, now, fix, altitude)
+            self.rules.after_transitions(self, sense, altitude)
+
+    def _own_transitions(self, sense: wire.Sense, now: float, fix: bool, altitude: float) -> None:
         a = self.params.altitude
         lost_s = 0.0 if self.lost_since_s is None else now - self.lost_since_s
         if self.land_requested and self.mode in (M.TAKEOFF, M.WAYPOINT, M.PERCH_CLIMB, M.HOLD):

@@ -1,6 +1,7 @@
 """The swarm's explorer role (Sect. III-B): the paper's explorer (agent/explorer_role.py) with the swarm's rules.
 
-`SwarmExplorerRole` is the goal-directed flight of `ExplorerRole` with the swarm's rules:
+`SwarmRules` are the `ExplorerRules` that make the paper's explorer (`ExplorerRole`) fly
+the swarm; `swarm_explorer(view, rng)` is that explorer:
 
   - it knows the beacons from their hop packets too (not only from their hellos), and
     switches its reference only to the current one's downhill neighbours (lower reverse,
@@ -34,7 +35,7 @@ import numpy as np
 from swarmbed.agent import packets as pk
 from swarmbed.agent import sectors
 from swarmbed.agent.beacon_selection import Sighting
-from swarmbed.agent.explorer_role import AIRBORNE, ExplorerRole, M
+from swarmbed.agent.explorer_role import AIRBORNE, ExplorerRole, ExplorerRules, M
 from swarmbed.agent.frames import rot_z
 from swarmbed.agent.hop_counts import FLAG_LEAVING
 from swarmbed.agent.role_io import Heard, Outgoing, RoleOutput
@@ -67,16 +68,16 @@ def distance_to_leg_m(p_b, d_b) -> float:
     return float(np.hypot(*(p - t * d)))
 
 
-class SwarmExplorerRole(ExplorerRole):
-    """`ExplorerRole` that perches only on a free spot, follows the gradients and fails safe."""
+class SwarmRules(ExplorerRules):
+    """The swarm's rules for an explorer: perch only on a free spot, follow the gradients, fail safe."""
 
-    def __init__(self, view: AgentView, rng: np.random.Generator):
-        super().__init__(view, rng)
+    def __init__(self, view: AgentView):
         self.swarm = ExplorerNavigation(view.robot_id, view.params.swarm)
+        self.params = view.params
         self.failsafe_s = view.params.failsafe_hold_s
         self.last_heard_s: float | None = None
         self.failsafe = False
-        self._tick = 0
+        self.tick = 0
         self.blocked_since_s: float | None = None
         self.reported_s = -math.inf
         self.spot_blocked_by = -1  # the beacon found on the tip of the current perch leg, or -1
@@ -86,61 +87,51 @@ class SwarmExplorerRole(ExplorerRole):
         self.idle_landed = False  # landed for want of a signal: it takes off again when one comes
         self.approaching = False  # flying to its reference beacon before taking its leg
         self.ref_seen_tick: int | None = None  # when the reference was last among the detections
-
-    @classmethod
-    def released(cls, view: AgentView, rng: np.random.Generator, sense: wire.Sense) -> SwarmExplorerRole:
-        """The explorer of a beacon that let go of the ceiling at `sense`: flying, headed down to cruise height."""
-        role = cls(view, rng)
-        role.launch_s = sense.sim_time_s
-        role.mode = M.TAKEOFF  # airborne already: on to its waypoints as soon as a reference answers
-        role.h_target = role.params.altitude.cruise_m
-        role.h_ref = sense.altitude_m
-        role.altitude.reset()
-        role.altitude.observe(sense.altitude_m)
-        role.last_heard_s = sense.sim_time_s
-        return role
+        self.was_climbing = False
+        self.silent_s = 0.0
+        self.advice_terms = {"head_for": -1.0, "head_count": 0.0}
 
     # -- what it hears ------------------------------------------------------------------
 
-    def _hear(self, heard: list[Heard], tick: int) -> None:
+    def before_hearing(self, ex: ExplorerRole, heard: list[Heard], tick: int) -> None:
         # A hop packet is a beacon announcing itself too (unless it is leaving).
         for h in heard:
             if isinstance(h.packet, pk.HopCounts) and not h.packet.flags & FLAG_LEAVING:
-                self._note(h.sender_id, tick)
-        super()._hear(heard, tick)
-        for h in heard:
-            if isinstance(h.packet, pk.HopCounts) and h.packet.flags & FLAG_LEAVING and h.sender_id != self.ref:
-                self.beacons.pop(h.sender_id, None)  # leaving: no reference any more
+                ex.note(h.sender_id, tick)
 
-    def _sightings(self, sense: wire.Sense, altitude_m: float) -> dict[int, Sighting]:
+    def after_hearing(self, ex: ExplorerRole, heard: list[Heard], tick: int) -> None:
+        for h in heard:
+            if isinstance(h.packet, pk.HopCounts) and h.packet.flags & FLAG_LEAVING and h.sender_id != ex.ref:
+                ex.beacons.pop(h.sender_id, None)  # leaving: no reference any more
+
+    def sightings(self, ex: ExplorerRole, sense: wire.Sense, seen: dict[int, Sighting]) -> dict[int, Sighting]:
         # Only the reference and beacons downhill of it may become the next reference: the
         # explorer passes on along the gradient and never flips between two beacons whose
         # signals point different ways (each would be "behind" on the other's leg).
-        seen = super()._sightings(sense, altitude_m)
-        if self.ref is None:
+        if ex.ref is None:
             return seen
-        if self.ref in seen:
+        if ex.ref in seen:
             self.ref_seen_tick = sense.tick
-        return {k: s for k, s in seen.items() if k == self.ref or self.swarm.downhill_of(k, self.ref)}
+        return {k: s for k, s in seen.items() if k == ex.ref or self.swarm.downhill_of(k, ex.ref)}
 
-    def _choose_reference(self, sightings: dict[int, Sighting], tick: int) -> int | None:
-        if (
-            self.ref is not None and self.ref not in sightings and self._swarm_ref()
+    def keep_reference(self, ex: ExplorerRole, sightings: dict[int, Sighting], tick: int) -> bool:
+        # not seen this cycle, but a moment ago: the channel's turn, not a loss
+        return (
+            ex.ref is not None and ex.ref not in sightings and self.swarm_ref(ex)
             and self.ref_seen_tick is not None and tick - self.ref_seen_tick <= REF_HOLD_TICKS
-        ):
-            return self.ref  # not seen this cycle, but a moment ago: the channel's turn, not a loss
-        return super()._choose_reference(sightings, tick)
+        )
 
-    def _switch(self, k: int, s: Sighting, info: pk.NavInfo, altitude_m: float) -> None:
-        self.ref_seen_tick = self._tick
-        super()._switch(k, s, info, altitude_m)
+    def before_switch(self, ex: ExplorerRole) -> None:
+        self.ref_seen_tick = self.tick
+
+    def after_switch(self, ex: ExplorerRole, info: pk.NavInfo) -> None:
         if not info.valid:
             # Its beacon has no signal (HOLD): the old leg, drawn in the old beacon's frame,
             # means nothing in this one. Hover here until the new reference has a signal.
-            self.waypoints.waypoints = ()
-            self.waypoints.leg_b = np.zeros(3)
+            ex.waypoints.waypoints = ()
+            ex.waypoints.leg_b = np.zeros(3)
 
-    def _adopt_if_new(self, info: pk.NavInfo, p_b: np.ndarray) -> None:
+    def adopt(self, ex: ExplorerRole, info: pk.NavInfo, p_b: np.ndarray) -> bool:
         """A leg drawn from the beacon is flown from near its line; from far off it, the beacon first.
 
         A beacon's d^b starts at the beacon. An explorer far off that line (a beacon that has
@@ -148,140 +139,154 @@ class SwarmExplorerRole(ExplorerRole):
         to the leg's next waypoint, through the wall; the beacon itself is in line of sight,
         so it flies there first (at cruise height) and takes the leg from there.
         """
-        if not info.valid or not self._swarm_ref():
-            super()._adopt_if_new(info, p_b)
-            return
+        if not info.valid or not self.swarm_ref(ex):
+            return False
         off_m = distance_to_leg_m(p_b, info.nav_m)
         self.approaching = off_m > (ON_LEG_M if self.approaching else REJOIN_M)
         if not self.approaching:
-            super()._adopt_if_new(info, p_b)
-            return
-        note = self.beacons.get(self.ref)
+            return False
+        note = ex.beacons.get(ex.ref) if ex.ref is not None else None
         dz = 0.0 if note is None or note.height_m is None else self.params.altitude.cruise_m - note.height_m
-        key = (self.ref, "approach")
-        if key != self.adopted:
-            self.adopted = key
-            self.waypoints.adopt((0.0, 0.0, dz), False, p_b)
+        key = (ex.ref, "approach")
+        if key != ex.adopted:
+            ex.adopted = key
+            ex.waypoints.adopt((0.0, 0.0, dz), False, p_b)
+        return True
 
-    def _measure(self, k: int, s: Sighting, info: pk.NavInfo, altitude_m: float):
-        d, p = super()._measure(k, s, info, altitude_m)
-        gap = None if self.last_fix_tick is None else self._tick - self.last_fix_tick
-        if k == self.ref and gap is not None and gap > FIX_GAP_RESET_TICKS and self.position.ready:
+    def measured(self, ex: ExplorerRole, k: int, p_b: np.ndarray) -> None:
+        gap = None if ex.last_fix_tick is None else self.tick - ex.last_fix_tick
+        if k == ex.ref and gap is not None and gap > FIX_GAP_RESET_TICKS and ex.position.ready:
             # After a long gap the old estimate is stale: differentiating the jump to the new
             # fix reads as metres per second and saturates the velocity loop into a wall.
-            self.position.reset(p)
-        return d, p
+            ex.position.reset(p_b)
 
-    def _signal_valid(self, tick: int) -> bool:
-        info = self._fresh_info(self.ref, tick)
+    def signal_valid(self, ex: ExplorerRole, tick: int) -> bool:
+        info = ex.fresh_info(ex.ref, tick)
         return info is not None and info.valid
 
     # -- one cycle ----------------------------------------------------------------------
 
-    def step(self, sense: wire.Sense, heard: list[Heard]) -> RoleOutput:
+    def before_step(self, ex: ExplorerRole, sense: wire.Sense, heard: list[Heard]) -> None:
         now = sense.sim_time_s
-        self._tick = sense.tick
+        self.tick = sense.tick
         if heard or self.last_heard_s is None:
             self.last_heard_s = now
-        silent_s = now - self.last_heard_s
+        self.silent_s = now - self.last_heard_s
         advice = self.swarm.step(sense, hop_packets(heard))
-        self._fail_safe(silent_s, sense.altitude_m)
-        if self.mode == M.DOWN and (self.idle_landed or self.failsafe) and self._signal_valid(sense.tick):
+        self.advice_terms = {"head_for": float(advice.head_for), "head_count": float(advice.count)}
+        self._fail_safe(ex, self.silent_s, sense.altitude_m)
+        if ex.mode == M.DOWN and (self.idle_landed or self.failsafe) and self.signal_valid(ex, sense.tick):
             # Landed for want of work, or for want of any beacon (its own was lost under it),
             # and now a beacon signals a way to empty space: go again.
-            self.enter(M.LANDED)
-            self.land_requested, self.idle_landed, self.failsafe = False, False, False
-            self.launch_s = now
-        out = super().step(sense, heard)
-        self._idle(sense)
-        self._report_taken_spot(sense, out)
-        if self.mode == M.LANDED and now < self.launch_s - QUIET_BEFORE_LAUNCH_S:
-            out.tx = [o for o in out.tx if o.payload != NAV_REQUEST]
-        if self.failsafe and self.mode not in (M.CRASHED, M.PERCHED):
-            out.mode = FAILSAFE
-        elif self.idle_landed and self.mode in (M.LANDING, M.DOWN):
-            out.mode = IDLE
-        out.terms.update(
-            {
-                "head_for": float(advice.head_for),
-                "head_count": float(advice.count),
-                "silent_s": silent_s,
-                "spot_blocked_by": float(self.spot_blocked_by),
-            }
-        )
-        return out
+            ex.enter(M.LANDED)
+            ex.land_requested, self.idle_landed, self.failsafe = False, False, False
+            ex.launch_s = now
 
-    def _report_taken_spot(self, sense: wire.Sense, out: RoleOutput) -> None:
+    def after_step(self, ex: ExplorerRole, sense: wire.Sense, out: RoleOutput) -> None:
+        now = sense.sim_time_s
+        self._idle(ex, sense)
+        self._report_taken_spot(ex, sense, out)
+        if ex.mode == M.LANDED and now < ex.launch_s - QUIET_BEFORE_LAUNCH_S:
+            out.tx = [o for o in out.tx if o.payload != NAV_REQUEST]
+        if self.failsafe and ex.mode not in (M.CRASHED, M.PERCHED):
+            out.mode = FAILSAFE
+        elif self.idle_landed and ex.mode in (M.LANDING, M.DOWN):
+            out.mode = IDLE
+        out.terms.update(self.advice_terms)
+        out.terms.update({"silent_s": self.silent_s, "spot_blocked_by": float(self.spot_blocked_by)})
+
+    def _report_taken_spot(self, ex: ExplorerRole, sense: wire.Sense, out: RoleOutput) -> None:
         """Blocked at a taken spot for a while: tell the guiding beacon, once a second, which spot."""
         now = sense.sim_time_s
-        if self.spot_blocked_by < 0 or self.ref is None:
+        if self.spot_blocked_by < 0 or ex.ref is None:
             self.blocked_since_s = None
             return
         if self.blocked_since_s is None:
             self.blocked_since_s = now
         if now - self.blocked_since_s >= SPOT_REPORT_S and now - self.reported_s >= SPOT_REPORT_S:
-            x, y = self.waypoints.leg_b[:2]
+            x, y = ex.waypoints.leg_b[:2]
             report = pk.SpotTaken(sectors.bearing_of(float(x), float(y)))
-            out.tx.append(Outgoing(wire.Medium.RADIO, self.ref, report.encode()))
+            out.tx.append(Outgoing(wire.Medium.RADIO, ex.ref, report.encode()))
             self.reported_s = now
 
-    def _idle(self, sense: wire.Sense) -> None:
+    def _idle(self, ex: ExplorerRole, sense: wire.Sense) -> None:
         """Flying with no signal from the reference for `idle_land_s`: nothing to explore, land."""
-        if self.mode not in AIRBORNE or self.failsafe or self._signal_valid(sense.tick):
+        if ex.mode not in AIRBORNE or self.failsafe or self.signal_valid(ex, sense.tick):
             self.idle_since_s = None
             return
         if self.idle_since_s is None:
             self.idle_since_s = sense.sim_time_s
         if sense.sim_time_s - self.idle_since_s >= self.idle_land_s:
-            self.land_requested = self.idle_landed = True
+            ex.land_requested = self.idle_landed = True
 
-    def _fail_safe(self, silent_s: float, altitude_m: float) -> None:
-        if self.failsafe and silent_s < self.failsafe_s and not self.land_requested:
+    def _fail_safe(self, ex: ExplorerRole, silent_s: float, altitude_m: float) -> None:
+        if self.failsafe and silent_s < self.failsafe_s and not ex.land_requested:
             self.failsafe = False  # heard again before it began to land: fly on
             return
-        if self.mode not in AIRBORNE or silent_s < self.failsafe_s:
+        if ex.mode not in AIRBORNE or silent_s < self.failsafe_s:
             return
         if not self.failsafe:
             self.failsafe = True
-            self.enter(M.HOLD)
-            self.h_ref = self.h_target = altitude_m
+            ex.enter(M.HOLD)
+            ex.h_ref = ex.h_target = altitude_m
         if silent_s >= 2 * self.failsafe_s:
-            self.land_requested = True
+            ex.land_requested = True
 
-    def _transitions(self, sense: wire.Sense, now: float, fix: bool, altitude: float) -> None:
-        if self.mode == M.LANDED and not self.land_requested and not self._signal_valid(sense.tick):
-            return  # no take-off on an old signal: the base has nothing for it (yet)
-        was_climbing = self.mode == M.PERCH_CLIMB
-        super()._transitions(sense, now, fix, altitude)
-        if self.failsafe and self.mode == M.WAYPOINT:
-            self.enter(M.HOLD)  # a stale fix does not end a fail-safe hold
-        self.spot_blocked_by = self._perch_spot_taken(sense)
-        near_m = self.perch_near_m * (2.0 if was_climbing else 1.0)  # hysteresis: a gust does not stop a climb
-        far = self._swarm_ref() and not self._near_spot(near_m)
-        if self.mode == M.PERCH_CLIMB and (self.spot_blocked_by >= 0 or far):
+    def before_transitions(self, ex: ExplorerRole, sense: wire.Sense) -> bool:
+        if ex.mode == M.LANDED and not ex.land_requested and not self.signal_valid(ex, sense.tick):
+            return False  # no take-off on an old signal: the base has nothing for it (yet)
+        self.was_climbing = ex.mode == M.PERCH_CLIMB
+        return True
+
+    def after_transitions(self, ex: ExplorerRole, sense: wire.Sense, altitude_m: float) -> None:
+        if self.failsafe and ex.mode == M.WAYPOINT:
+            ex.enter(M.HOLD)  # a stale fix does not end a fail-safe hold
+        self.spot_blocked_by = self._perch_spot_taken(ex, sense)
+        near_m = self.perch_near_m * (2.0 if self.was_climbing else 1.0)  # hysteresis: a gust does not stop a climb
+        far = self.swarm_ref(ex) and not self._near_spot(ex, near_m)
+        if ex.mode == M.PERCH_CLIMB and (self.spot_blocked_by >= 0 or far):
             # Someone perched there first: stay at flight height until the reference
             # beacon, which hears the newcomer, signals a new spot or the way on. Or not
             # there yet: a beacon that perches short of its spot bends the lattice.
-            self.enter(M.WAYPOINT)
-            self.h_ref = min(self.h_ref, max(altitude, self.params.altitude.cruise_m))
+            ex.enter(M.WAYPOINT)
+            ex.h_ref = min(ex.h_ref, max(altitude_m, self.params.altitude.cruise_m))
 
-    def _swarm_ref(self) -> bool:
+    def swarm_ref(self, ex: ExplorerRole) -> bool:
         """The reference is a swarm beacon (it sends hop counts), not a pre-programmed one.
 
         The rules of where to climb and how to join a leg are the swarm's: a beacon with a
         pre-programmed signal (the paper's experiment) is flown exactly as the flight code does.
         """
-        return self.ref is not None and self.ref in self.swarm.beacons.by_id
+        return ex.ref is not None and ex.ref in self.swarm.beacons.by_id
 
-    def _near_spot(self, near_m: float) -> bool:
+    def _near_spot(self, ex: ExplorerRole, near_m: float) -> bool:
         """Within `near_m` (horizontally) of the tip of the perch leg."""
-        return self.position.ready and self.waypoints.horizontal_error_m(self.position.p_hat) <= near_m
+        return ex.position.ready and ex.waypoints.horizontal_error_m(ex.position.p_hat) <= near_m
 
-    def _perch_spot_taken(self, sense: wire.Sense) -> int:
+    def _perch_spot_taken(self, ex: ExplorerRole, sense: wire.Sense) -> int:
         """The beacon hanging near the tip of the current perch leg (not the reference itself), or -1."""
-        wp = self.waypoints.current
-        if self.ref is None or wp is None or not self.waypoints.waypoints[-1].perch or not self.position.ready:
+        wp = ex.waypoints.current
+        if ex.ref is None or wp is None or not ex.waypoints.waypoints[-1].perch or not ex.position.ready:
             return -1
-        tip_b = np.asarray(self.waypoints.waypoints[-1].xyz_b[:2])
-        tip_e = (rot_z(-self.delta)[:2, :2] @ (tip_b - self.position.p_hat[:2])).tolist()
-        return self.swarm.beacon_near(sense, tip_e, self.params.swarm.spot_taken_m, exclude=(self.ref,))
+        tip_b = np.asarray(ex.waypoints.waypoints[-1].xyz_b[:2])
+        tip_e = (rot_z(-ex.delta)[:2, :2] @ (tip_b - ex.position.p_hat[:2])).tolist()
+        return self.swarm.beacon_near(sense, tip_e, self.params.swarm.spot_taken_m, exclude=(ex.ref,))
+
+
+def swarm_explorer(view: AgentView, rng: np.random.Generator) -> ExplorerRole:
+    """The paper's explorer flying by the swarm's rules."""
+    return ExplorerRole(view, rng, SwarmRules(view))
+
+
+def released(view: AgentView, rng: np.random.Generator, sense: wire.Sense) -> ExplorerRole:
+    """The explorer of a beacon that let go of the ceiling at `sense`: flying, headed down to cruise height."""
+    rules = SwarmRules(view)
+    role = ExplorerRole(view, rng, rules)
+    role.launch_s = sense.sim_time_s
+    role.mode = M.TAKEOFF  # airborne already: on to its waypoints as soon as a reference answers
+    role.h_target = role.params.altitude.cruise_m
+    role.h_ref = sense.altitude_m
+    role.altitude.reset()
+    role.altitude.observe(sense.altitude_m)
+    rules.last_heard_s = sense.sim_time_s
+    return role

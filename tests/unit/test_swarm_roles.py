@@ -16,7 +16,7 @@ from swarmbed.agent.hop_counts import FLAG_BASE, FLAG_EDGE, FLAG_LEAVING, HopPac
 from swarmbed.agent.runner import Runner
 from swarmbed.agent.swarm import ExplorerNavigation
 from swarmbed.agent.swarm_beacon_role import SwarmBeaconRole
-from swarmbed.agent.swarm_explorer_role import SwarmExplorerRole
+from swarmbed.agent.swarm_explorer_role import SwarmRules
 from swarmbed.core import scenario, wire
 from swarmbed.tools.inprocess import Lockstep
 from swarmbed.world.world import World
@@ -73,7 +73,7 @@ def test_the_base_broadcasts_its_hop_counts_over_ir_once_per_hop_period():
 
 def test_a_perched_explorer_becomes_a_beacon_with_a_computed_signal():
     ex = Runner(scenario.agent_view(HALL, 5))
-    assert isinstance(ex.controller.explorer, SwarmExplorerRole)
+    assert isinstance(ex.controller.explorer.rules, SwarmRules)
     ex.step(perched(5, 100, [BASE_BEHIND]), [base_hops(99)])
     assert ex.controller.role == wire.Role.BEACON and isinstance(ex.controller.beacon, SwarmBeaconRole)
     for t in range(101, 101 + 3 * PERIOD):
@@ -200,7 +200,7 @@ def test_a_covered_tip_beacon_redeploys_it_lets_go_and_flies_as_an_explorer():
     p = HALL.agent.swarm
     assert leaving_at is not None and released_at is not None
     assert released_at - leaving_at == pytest.approx(p.leave_notice_s, abs=0.05)  # announced, then let go
-    assert brain.controller.role == wire.Role.EXPLORER and isinstance(brain.controller.explorer, SwarmExplorerRole)
+    assert brain.controller.role == wire.Role.EXPLORER and isinstance(brain.controller.explorer.rules, SwarmRules)
     assert world.state[0] == wire.RobotState.FLYING  # flying, not falling
     # Off the ceiling and down towards cruise height, under control (with nobody answering its
     # requests here it holds where it is after a second, as any explorer without a reference does).
