@@ -3,6 +3,7 @@ finding a controller, choosing it per robot, checking what it returns, failing s
 
 import math
 import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -187,3 +188,37 @@ def test_in_process_loads_the_scenario_s_controllers_and_overrides_them(user_mod
     assert type(Lockstep(sc, "paper").brains[1].controller) is PaperController
     res = run_inprocess(sc, keep_telemetry=True)
     assert {t.mode for t in res.telemetry[1]} == {"hover"}
+
+
+# -- the built-ins' explorer modes ------------------------------------------------------
+
+
+def test_the_explorer_changes_mode_only_by_its_table():
+    import numpy as np
+
+    from swarmbed.agent.explorer_role import TRANSITIONS, ExplorerRole, Mode, TransitionError
+
+    ex = ExplorerRole(view(), np.random.default_rng(0))
+    assert ex.mode is Mode.LANDED
+    ex.enter(Mode.TAKEOFF)
+    ex.enter(Mode.TAKEOFF)  # staying is no change
+    with pytest.raises(TransitionError, match="takeoff -> perch_climb"):
+        ex.enter(Mode.PERCH_CLIMB)  # it must fly its waypoints first
+    assert set(TRANSITIONS) == set(Mode) and not TRANSITIONS[Mode.CRASHED]
+    assert all(Mode.CRASHED in nxt for m, nxt in TRANSITIONS.items() if m not in (Mode.CRASHED, Mode.PERCHED))
+
+
+# -- every shipped example, in-process (a smoke test: they run and do what they say) ----
+
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in EXAMPLES.iterdir() if (p / f"{p.name}.toml").is_file()))
+def test_every_example_runs_in_process(name, monkeypatch):
+    monkeypatch.setenv(runner.PATH_ENV, str(EXAMPLES / name))
+    sc = scenario.load(EXAMPLES / name / f"{name}.toml")
+    res = run_inprocess(sc, ticks=250, keep_telemetry=True)
+    assert not (res.state == wire.RobotState.CRASHED).any()
+    modes = {t.mode for k in res.ids for t in res.telemetry[k]}
+    assert runner.FAILED_MODE not in modes and modes - {""}, modes
