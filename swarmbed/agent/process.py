@@ -133,8 +133,9 @@ class AgentProcess:
                     continue
                 self._cycle(sense, generation)
         except Exception:
-            # a brain that raises is a bug: the process ends (a robot lost, which the swarm
-            # survives) rather than fly on with the world holding its last command
+            # the shell itself failed (a controller's errors are the runner's, which flies the
+            # fail-safe): the process ends (a robot lost, which the swarm survives) rather
+            # than fly on with the world holding its last command
             log.exception("the control cycle failed; robot %d stops", self.k)
             self.failed = True
             if self._on_failure is not None:
