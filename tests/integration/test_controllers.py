@@ -48,11 +48,23 @@ def test_the_wanderer_runs_from_its_own_folder_and_keeps_off_the_walls(tmp_path)
 @pytest.mark.timeout(300)
 def test_the_relay_builds_its_gradient_over_the_ir_link(tmp_path):
     out = tmp_path / "run"
-    r = swarmbed_run(str(EXAMPLES / "relay" / "relay.toml"), "--controller-path", str(EXAMPLES / "relay"),
-                     "--out", str(out))
+    # a relative --controller-path, and --controller naming what the scenario names already
+    r = swarmbed_run(str(EXAMPLES / "relay" / "relay.toml"), "--controller-path", "examples/relay",
+                     "--controller", "relay:Relay", "--out", str(out))
     assert r.returncode == 0, r.stdout + r.stderr
     log = read_run(out / "run.mcap")
     assert [int(log.telemetry[k].hops_fwd[-1]) for k in range(5)] == [0, 1, 2, 3, 4]
+
+
+@pytest.mark.timeout(300)
+def test_the_command_line_s_controller_is_what_the_run_folder_keeps_and_runs(tmp_path):
+    out = tmp_path / "run"
+    r = swarmbed_run(str(EXAMPLES / "relay" / "relay.toml"), "--controller", "paper", "--duration", "1", "--out", str(out))
+    assert r.returncode == 0, r.stdout + r.stderr
+    kept = (out / "scenario.toml").read_text()
+    assert 'controller = "paper"' in kept and "relay:Relay" not in kept
+    modes = set(read_run(out / "run.mcap").telemetry[1].mode)
+    assert modes and not modes & {"relay", "source"}, modes  # the paper's beacon, not the relay
 
 
 FAULTY_SCENARIO = """

@@ -222,3 +222,14 @@ def test_every_example_runs_in_process(name, monkeypatch):
     assert not (res.state == wire.RobotState.CRASHED).any()
     modes = {t.mode for k in res.ids for t in res.telemetry[k]}
     assert runner.FAILED_MODE not in modes and modes - {""}, modes
+
+
+def test_controller_path_is_absolute_and_keeps_what_the_environment_had(tmp_path, monkeypatch):
+    from swarmbed.tools.launcher import controller_path
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "mine").mkdir()
+    monkeypatch.setenv(runner.PATH_ENV, "/elsewhere")
+    assert controller_path(["mine"]).split(":") == [str(tmp_path / "mine"), "/elsewhere"]
+    with pytest.raises(ConfigError, match="--controller-path nope: no such folder"):
+        controller_path(["nope"])
