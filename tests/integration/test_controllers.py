@@ -104,14 +104,15 @@ controller = "wanderer:Wanderer"
 REASONS = {0: "ZeroDivisionError", 1: "pitch_rad", 2: "hung", 3: "bytes"}
 
 
-@pytest.mark.parametrize("pack", [1, 5], ids=["one-per-process", "packed"])
+@pytest.mark.parametrize("pack, clock", [(1, "lockstep"), (5, "lockstep"), (1, "realtime")],
+                         ids=["one-per-process", "packed", "realtime"])
 @pytest.mark.timeout(300)
-def test_a_failing_controller_is_reported_and_its_robot_lands(tmp_path, pack):
+def test_a_failing_controller_is_reported_and_its_robot_lands(tmp_path, pack, clock):
     path = tmp_path / "faulty.toml"
     path.write_text(FAULTY_SCENARIO)
     out = tmp_path / "run"
     r = swarmbed_run(str(path), "--controller-path", str(FAULTY), "--controller-path", str(EXAMPLES / "wanderer"),
-                     "--pack", str(pack), "--out", str(out))
+                     "--pack", str(pack), "--clock", clock, "--out", str(out))
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads((out / "summary.json").read_text())
     log = read_run(out / "run.mcap")

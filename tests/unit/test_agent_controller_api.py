@@ -2,6 +2,7 @@
 finding a controller, choosing it per robot, checking what it returns, failing safe."""
 
 import math
+import os
 import textwrap
 from pathlib import Path
 
@@ -230,6 +231,6 @@ def test_controller_path_is_absolute_and_keeps_what_the_environment_had(tmp_path
     monkeypatch.chdir(tmp_path)
     (tmp_path / "mine").mkdir()
     monkeypatch.setenv(runner.PATH_ENV, "/elsewhere")
-    assert controller_path(["mine"]).split(":") == [str(tmp_path / "mine"), "/elsewhere"]
+    assert controller_path(["mine"]).split(os.pathsep) == [str(tmp_path / "mine"), "/elsewhere"]
     with pytest.raises(ConfigError, match="--controller-path nope: no such folder"):
         controller_path(["nope"])
