@@ -67,7 +67,7 @@ class BeaconRole:
             for k in sorted(self.requests):
                 det = seen.get(k)
                 if det is not None:
-                    info = pk.NavInfo(det.bearing_rad, tuple(d), flags)
+                    info = pk.NavInfo(det.bearing_rad, d, flags)
                     out.tx.append(Outgoing(wire.Medium.RADIO, k, info.encode()))
             out.terms["answering"] = float(len(self.requests))
         return out

@@ -153,7 +153,7 @@ class ExplorerRole:
         self.ref: int | None = None
         self.pending: int | None = None
         self.last_request_tick = -(10**9)
-        self.adopted: tuple[int, tuple[float, float, float], int] | None = None  # (ref, d, flags)
+        self.adopted: tuple[object, ...] | None = None  # the leg flown: (ref, d, flags), or a rule's own key
         self.position = PositionFilter(
             p.velocity.position_lowpass, self.tick_s, p.velocity.velocity_lowpass, p.velocity.position_predict
         )
@@ -247,9 +247,16 @@ class ExplorerRole:
         p = explorer_in_beacon(s.range_m, info.beta_rad, s.elevation_rad)
         # The height in the beacon frame from the altimeter and the beacon's mean height:
         # far less noisy than r·sin(elevation) at several metres.
-        p[2] = altitude_m - self.beacons[k].height_m
+        p[2] = altitude_m - self.height_m(k)
         self.rules.measured(self, k, p)
         return d, p
+
+    def height_m(self, k: int | None) -> float:
+        """Beacon k's height above the floor (known once it has been seen)."""
+        assert k is not None
+        h = self.beacons[k].height_m
+        assert h is not None, f"beacon {k}: its height is not known yet"
+        return h
 
     def _switch(self, k: int, s: Sighting, info: pk.NavInfo, altitude_m: float) -> None:
         """Reference beacon k from now on: its frame, its waypoint set, velocity carried over."""
@@ -359,7 +366,7 @@ class ExplorerRole:
                 terms_b["w"] = u_w
                 out.terms.update(wp_terms)
                 if z_target is not None and self.mode == M.WAYPOINT:
-                    self.h_target = self.beacons[self.ref].height_m + z_target
+                    self.h_target = self.height_m(self.ref) + z_target
             else:
                 terms_b["w"] = np.zeros(2)
             self.hold_terms = {"v": terms_b["v"], "w": terms_b["w"]}
@@ -378,7 +385,9 @@ class ExplorerRole:
 
         a = self.params.altitude
         if self.mode == M.PERCH_CLIMB:
-            top = self.beacons[self.ref].height_m + self.waypoints.current.xyz_b[2] if self.ref in self.beacons else math.inf
+            wp = self.waypoints.current
+            assert wp is not None  # climbing to perch: at its perch waypoint
+            top = self.height_m(self.ref) + wp.xyz_b[2] if self.ref in self.beacons else math.inf
             # A slow ramp of the set-point; it may run a little past the ceiling so the
             # robot keeps pressing up until the magnet takes it.
             self.h_ref = min(max(self.h_ref, altitude) + a.perch_climb_ms * self.tick_s, top + 0.3)
@@ -424,7 +433,9 @@ class ExplorerRole:
             elif now >= self.launch_s and fix and self.waypoints.active:
                 self.enter(M.TAKEOFF)
                 z = float(self.waypoints.target_b()[2])  # a float, not a numpy scalar, in the altitude loop
-                self.h_target = self.beacons[self.ref].height_m + z if not self.waypoints.current.hold_z else a.cruise_m
+                wp = self.waypoints.current
+                assert wp is not None  # waypoints.active
+                self.h_target = self.height_m(self.ref) + z if not wp.hold_z else a.cruise_m
                 self.h_ref = sense.altitude_m
                 self.altitude.reset()
                 self.altitude.observe(sense.altitude_m)
@@ -433,7 +444,7 @@ class ExplorerRole:
                 self.enter(M.WAYPOINT)
         elif self.mode == M.WAYPOINT:
             wp = self.waypoints.current
-            if wp is not None and wp.perch and fix:
+            if wp is not None and wp.perch and fix and self.position.p_hat is not None:
                 if self.waypoints.horizontal_error_m(self.position.p_hat) < a.perch_start_m:
                     self.enter(M.PERCH_CLIMB)
         if self.mode in (M.WAYPOINT, M.PERCH_CLIMB, M.TAKEOFF) and lost_s > self.nav.lost_reference_s:

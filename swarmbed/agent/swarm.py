@@ -84,7 +84,7 @@ class NavSignal:
         return self.kind == EXPAND
 
     def as_nav(self) -> tuple[tuple[float, float, float], bool] | None:
-        """(d^b, perch at its tip) or None: what agent/brain.py's `NavSource` returns."""
+        """(d^b, perch at its tip) or None: what agent/beacon_role.py's `NavSource` returns."""
         return None if self.d_m is None else (self.d_m, self.perch)
 
 

@@ -125,6 +125,7 @@ class SwarmBeaconRole:
         for i, o in enumerate(out.tx):
             if o.dest != self.assignee and o.dest != wire.BROADCAST and o.payload[0] == pk.NavInfo.TYPE:
                 info = pk.decode(o.payload)
+                assert isinstance(info, pk.NavInfo)
                 out.tx[i] = Outgoing(o.medium, o.dest, pk.NavInfo(info.beta_rad, (0.0, 0.0, 0.0), 0).encode())
 
     def hops(self) -> tuple[int, int, int]:

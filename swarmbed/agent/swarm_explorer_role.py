@@ -261,15 +261,17 @@ class SwarmRules(ExplorerRules):
 
     def _near_spot(self, ex: ExplorerRole, near_m: float) -> bool:
         """Within `near_m` (horizontally) of the tip of the perch leg."""
-        return ex.position.ready and ex.waypoints.horizontal_error_m(ex.position.p_hat) <= near_m
+        p_hat = ex.position.p_hat
+        return ex.position.ready and p_hat is not None and ex.waypoints.horizontal_error_m(p_hat) <= near_m
 
     def _perch_spot_taken(self, ex: ExplorerRole, sense: wire.Sense) -> int:
         """The beacon hanging near the tip of the current perch leg (not the reference itself), or -1."""
         wp = ex.waypoints.current
-        if ex.ref is None or wp is None or not ex.waypoints.waypoints[-1].perch or not ex.position.ready:
+        p_hat = ex.position.p_hat
+        if ex.ref is None or wp is None or not ex.waypoints.waypoints[-1].perch or not ex.position.ready or p_hat is None:
             return -1
         tip_b = np.asarray(ex.waypoints.waypoints[-1].xyz_b[:2])
-        tip_e = (rot_z(-ex.delta)[:2, :2] @ (tip_b - ex.position.p_hat[:2])).tolist()
+        tip_e = (rot_z(-ex.delta)[:2, :2] @ (tip_b - p_hat[:2])).tolist()
         return self.swarm.beacon_near(sense, tip_e, self.params.swarm.spot_taken_m, exclude=(ex.ref,))
 
 
