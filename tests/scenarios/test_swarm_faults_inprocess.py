@@ -36,7 +36,7 @@ def relays(run: Run, k: int) -> list[int]:
     out = []
     for j, b in run.brains.items():
         st = run.world.state[run.ids.index(j)]
-        logic = getattr(b.beacon, "logic", None)
+        logic = getattr(b.controller.beacon, "logic", None)
         if j != k and st != DEAD and logic is not None and k in logic.hops.neighbours.by_id:
             out.append(j)
     return out
@@ -66,7 +66,7 @@ def test_thirty_percent_of_the_robots_killed_mid_run_and_coverage_still_reaches_
     assert all(len(relays(run, k)) >= 2 for k in beacons), {k: relays(run, k) for k in beacons}
     assert FLYING in state.values() and LANDED in state.values(), state
     cut_off = [j for j in run.ids if j not in victims and j != sc.base.id and relays(run, j)
-               and all(i in victims for i in run.brains[j].beacon.logic.hops.neighbours.by_id)]
+               and all(i in victims for i in run.brains[j].controller.beacon.logic.hops.neighbours.by_id)]
     assert cut_off, "no beacon loses its every link to the base"
     run.step()  # the kill's tick: they are out
     assert all(run.world.state[run.ids.index(k)] == DEAD for k in victims)
