@@ -160,7 +160,7 @@ class RoleControllers:
     beacon: str = ""
     explorer: str = ""
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for role in ("base", "beacon", "explorer"):
             check_controller(getattr(self, role), f"role_controller.{role}")
 
@@ -188,5 +188,5 @@ class AgentParams:
     telemetry_with_cmd: bool = True
     failsafe_hold_s: float = 0.5  # world or radio silent this long: hold, then land
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_controller(self.controller, "controller")
