@@ -1,4 +1,4 @@
-"""`swarmbed fault KIND --run OUT`: a live fault order, and the launchers' process faults.
+"""`swarmbed fault KIND --run OUT`: a live fault order; and the one runner of process faults.
 
 What each kind does, who carries it out and how it is logged: `swarmbed.core.faults`.
 `swarmbed fault` checks the order against the run before it sends anything (exit 2 and
@@ -8,19 +8,31 @@ logged at the tick its owner saw when it acted. Its `--duration` is simulated ti
 the servers' kinds; for freeze and restart it is wall time, the frozen or the down time
 (`LiveProcessFault`): a freeze thawed after it, a restart's robot killed at once and
 started again after it (without it, at once).
+
+The process faults (kill, freeze, thaw, restart), scheduled and live, are carried out by
+one `FaultRunner` whatever the robots run in: it schedules them, keeps each robot's state
+(alive, frozen, dead), undoes them after their wall-clock duration and logs every step;
+what a step does to a robot is its `RobotBackend`'s — local processes
+(`launcher.ProcessRobots`) or containers (`deploy.ContainerRobots`, and a stack's tasks
+through it).
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import queue
 import secrets
 import threading
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
-from swarmbed.core import wire
+from swarmbed.core import faults, wire
 from swarmbed.core.errors import UserError
 from swarmbed.core.faults import KINDS, OWNER, PROCESS_KINDS, WORLD_KINDS
+from swarmbed.core.scenario import TICK_HZ
 from swarmbed.tools import cli_types, rundir
 
 EPILOG = """examples:
@@ -40,7 +52,10 @@ ACK_TIMEOUT_S = 15.0  # `swarmbed fault` waits this long for the owner's event (
 # world stands still up to world.watchdog_s while it waits for a frozen robot)
 
 
-# -- live process faults: what either launcher does -------------------------------------
+log = logging.getLogger("swarmbed.tools.faults")
+
+
+# -- process faults: one runner, a backend per kind of robot process ---------------------
 
 
 class Later(NamedTuple):
@@ -63,8 +78,7 @@ def pop_due(later: list[Later], now: float) -> list[Later]:
 
 @dataclass(frozen=True)
 class LiveProcessFault:
-    """A live `swarmbed fault kill|freeze|thaw|restart`, as the launcher of local processes
-    (`launcher.LocalRun`) and of containers (`deploy.ContainerFaults`) carry it out.
+    """A live `swarmbed fault kill|freeze|thaw|restart`, as `FaultRunner` carries it out.
 
     The actions are "kill", "freeze", "thaw" and "respawn" (a new process, or the killed
     container started again): `now` at once, then `later` after `duration_s` of wall time.
@@ -109,6 +123,174 @@ class LiveProcessFault:
         if self.later is None:
             return None
         return Later(now + self.duration_s, self.later, list(robots), self.kind, self.end_detail())
+
+
+SCHEDULED_KINDS = ("kill", "freeze", "restart")  # what a scenario's [[faults]] asks of the runner
+
+# the state a robot must be in for each step, and the state it leaves it in
+_NEEDS = {"kill": ("alive", "frozen"), "freeze": ("alive",), "thaw": ("frozen",), "respawn": ("dead",)}
+_BECOMES = {"kill": "dead", "freeze": "frozen", "thaw": "alive", "respawn": "alive"}
+
+
+class RobotBackend(Protocol):
+    """What a process fault does to the robots' processes, for `FaultRunner`.
+
+    Each call gets only robots in the state its step needs (the runner keeps that: it kills
+    an alive or frozen robot, freezes an alive one, thaws a frozen one, respawns a dead one)
+    and returns those it changed; one it cannot act on (its process gone, no such robot) it
+    says why and leaves out. Calls come one at a time, from the runner's worker thread.
+    """
+
+    def kill(self, robots: Sequence[int]) -> dict[int, int | None]:
+        """SIGKILL, not a clean leave: {robot: its exit code once down (None: not known)}."""
+        ...
+
+    def freeze(self, robots: Sequence[int]) -> list[int]:
+        """Stopped where it is (SIGSTOP, `docker pause`): it answers nothing until thawed."""
+        ...
+
+    def thaw(self, robots: Sequence[int]) -> list[int]:
+        """A frozen robot goes on."""
+        ...
+
+    def respawn(self, robots: Sequence[int]) -> list[int]:
+        """A killed robot back: a new process with its id, secret and scenario."""
+        ...
+
+
+_STOP = object()  # the worker's last item
+
+
+class FaultRunner:
+    """The launcher's part of the process faults, over one `RobotBackend`.
+
+    Fed from the bus — `on_clock` with each tick, `on_control` with each live order: cheap,
+    safe on Zenoh's callback threads — it acts on a worker thread of its own (a docker call
+    takes ~100 ms, a respawn a fork and an exec):
+      - a scheduled fault at its simulated tick: the world has applied tick n's faults
+        before it publishes clock n, so acting on the clock never loses a tick (it stops
+        serving a killed robot at its tick, and keeps a restarted one out until end_tick);
+      - a live one when its order arrives, logged at the last tick seen then;
+      - a freeze thawed, a live restart's robot respawned after `duration_s` of wall time
+        (a stopped process lives in wall time).
+    Every step is one "fault" event handed to `publish` (`faults.detail`; an undo with
+    `active` 0) and one record in `done`, the summary's `fault_actions`.
+    """
+
+    def __init__(self, backend: RobotBackend, plan: Sequence[faults.Planned],
+                 publish: Callable[[wire.Event], None]):
+        others = sorted({p.kind for p in plan} - set(SCHEDULED_KINDS))
+        if others:
+            raise ValueError(f"scheduled {', '.join(others)}: the fault runner does {', '.join(SCHEDULED_KINDS)}")
+        self.backend, self.publish = backend, publish
+        self.done: list[dict] = []
+        self.restarts: dict[int, int] = {}  # new processes per robot
+        self.state: dict[int, str] = {}  # robot -> "frozen" or "dead"; not in it: alive
+        self._plan = sorted(plan, key=lambda p: (p.tick, p.index))
+        self._later: list[Later] = []  # the worker's own: thaws and returns
+        self._todo: queue.Queue = queue.Queue()
+        self._lock = threading.Lock()
+        self._tick = 0
+        self._worker = threading.Thread(target=self._work, name="fault-runner", daemon=True)
+        self._closed = False
+
+    def start(self) -> FaultRunner:
+        self._worker.start()
+        return self
+
+    def on_clock(self, tick: int) -> None:
+        with self._lock:
+            self._tick = max(self._tick, tick)
+            while self._plan and self._plan[0].tick <= tick:
+                self._todo.put(self._plan.pop(0))
+
+    def on_control(self, c: wire.Control) -> None:
+        if c.kind in PROCESS_KINDS:  # the world and the radio act on the others
+            self._todo.put(LiveProcessFault.of(c))
+
+    @property
+    def tick(self) -> int:
+        with self._lock:
+            return self._tick
+
+    def close(self, timeout_s: float = 30.0) -> list[dict]:
+        """No fault after this (the run is over): what is queued is done, then the worker
+        stops; what is still due later is not. Returns `done`."""
+        if not self._closed:
+            self._closed = True
+            self._todo.put(_STOP)
+            if self._worker.is_alive():
+                self._worker.join(timeout_s)
+        return self.done
+
+    # -- the worker ----------------------------------------------------------------------
+
+    def _work(self) -> None:
+        while True:
+            due = min((s.due for s in self._later), default=None)
+            try:
+                item = self._todo.get(timeout=None if due is None else max(0.0, due - time.monotonic()))
+            except queue.Empty:
+                item = None
+            if item is _STOP:
+                return
+            try:
+                if isinstance(item, LiveProcessFault):
+                    self._live(item)
+                elif item is not None:
+                    self._scheduled(item)
+                for step in pop_due(self._later, time.monotonic()):
+                    self._act(step.action, step.robots)
+                    self._record(step.kind, step.robots, self.tick, **step.detail)
+            except Exception:  # one step that failed does not end the faults of the run
+                log.exception("fault runner: %s failed", item or "a thaw or return")
+
+    def _scheduled(self, p: faults.Planned) -> None:
+        if p.kind == "freeze":
+            frozen = self._act("freeze", p.robots)
+            if p.freeze_s is not None and frozen:
+                self._later.append(Later(time.monotonic() + p.freeze_s, "thaw", frozen, "freeze",
+                                         {"active": False, "index": p.index}))
+            self._record("freeze", p.robots, p.tick, index=p.index, frozen_s=p.freeze_s)
+            return
+        codes = self._act("kill", p.robots)
+        if p.kind == "restart":
+            # the new process starts now; the world keeps the robot out until end_tick and
+            # then puts it back, so the lockstep clock need not wait for a process to start
+            self._act("respawn", p.robots)
+        account = {"exit_codes": {str(k): c for k, c in codes.items()}} if p.kind == "kill" else None
+        self._record(p.kind, p.robots, p.tick, account, index=p.index, end_tick=p.end_tick)
+
+    def _live(self, f: LiveProcessFault) -> None:
+        changed = {action: self._act(action, f.robots) for action in f.now}
+        codes = changed.get("kill", {}) if f.kind == "kill" else None
+        account = {"exit_codes": {str(k): c for k, c in codes.items()}} if codes is not None else None
+        self._record(f.kind, f.robots, self.tick, account, **f.start_detail())
+        # a freeze thaws what it froze; a restart brings back every robot it named
+        step = f.later_step(changed.get("freeze", f.robots), time.monotonic())
+        if step is not None and step.robots:
+            self._later.append(step)
+
+    def _act(self, action: str, robots: Sequence[int]):
+        """`action` on those of `robots` in a state for it; the backend's answer (kill: their
+        exit codes; else the robots changed)."""
+        todo = [int(k) for k in robots if self.state.get(int(k), "alive") in _NEEDS[action]]
+        out = getattr(self.backend, action)(todo) if todo else ({} if action == "kill" else [])
+        # after a kill every robot it named is dead: killed now, or its process was gone already
+        for k in todo if action == "kill" else out:
+            if _BECOMES[action] == "alive":
+                self.state.pop(k, None)
+            else:
+                self.state[k] = _BECOMES[action]
+            if action == "respawn":
+                self.restarts[k] = self.restarts.get(k, 0) + 1
+        return out
+
+    def _record(self, kind: str, robots, tick: int, account: dict | None = None, **detail) -> None:
+        """The step as an event on the log, and in `done` (plus `account`: what the backend said)."""
+        robots = [int(k) for k in robots]
+        self.done.append({"tick": tick, "action": kind, "robots": robots, "live": False, **detail, **(account or {})})
+        self.publish(wire.Event(tick, tick / TICK_HZ, "launcher", "fault", robots, faults.detail(kind, **detail)))
 
 
 def add_arguments(p):

@@ -10,7 +10,8 @@ describe → build → start → stop, as Mininet does it:
      the run (exit 1, saying which and why, with the tail of its log); an agent that
      dies is a robot lost, which the swarm must survive; process faults (kill,
      freeze/thaw, restart: `swarmbed.core.faults`), scheduled at their simulated tick or
-     sent live by `swarmbed fault`, are carried out here and logged as "fault" events;
+     sent live by `swarmbed fault`, are carried out on the robots' processes
+     (`ProcessRobots`) by the fault runner (`swarmbed.tools.faults.FaultRunner`);
   4. stop: when the world finishes (or on Ctrl-C or SIGTERM), stop agents, world, radio,
      recorder (which finalises the MCAP) and router in that order, SIGKILL whatever
      lingers, and write `summary.json`; a second Ctrl-C meanwhile is ignored, so the
@@ -35,14 +36,15 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from swarmbed.core import bus, credentials, faults, shutdown, wire
-from swarmbed.core.scenario import TICK_HZ, Scenario, load
+from swarmbed.core.scenario import Scenario, load
 from swarmbed.core.schema import ConfigError
 from swarmbed.tools import cli_types, rundir
-from swarmbed.tools.faults import Later, LiveProcessFault, pop_due
+from swarmbed.tools.faults import SCHEDULED_KINDS, FaultRunner
 
 log = logging.getLogger("swarmbed.tools.launcher")
 
@@ -143,7 +145,6 @@ class Child:
     log_path: Path
     popen: subprocess.Popen | None = None
     frozen: bool = False
-    restarts: int = 0
     control_fd: int | None = None  # a pack: the write end of its fault pipe (`agent --control-fd`)
 
     @property
@@ -186,6 +187,83 @@ def _write_all(fd: int, data: bytes) -> None:
         view = view[os.write(fd, view):]
 
 
+class ProcessRobots:
+    """The process faults on local processes (`faults.RobotBackend`): a robot's own process
+    (robot-K) gets SIGKILL, SIGSTOP or SIGCONT, or is spawned again; a packed robot's pack
+    (pack-J) gets the order on its fault pipe and acts on that robot alone
+    (`swarmbed.agent.pack`): the process, and the pack's other robots, go on."""
+
+    def __init__(self, children: dict[str, Child], spawn: Callable[[str], Child], pack_of: dict[int, str]):
+        self.children, self.spawn, self.pack_of = children, spawn, pack_of  # pack_of: {} unless packed
+
+    def kill(self, robots) -> dict[int, int | None]:
+        if self.pack_of:
+            return dict.fromkeys(self._order("kill", robots))  # the pack's exit code is not the robot's
+        codes = {}
+        for k, c in self._processes("kill", robots):
+            if c.alive:
+                c.frozen = False  # SIGKILL needs no SIGCONT; the process is gone either way
+                c.popen.send_signal(signal.SIGKILL)
+                codes[k] = c.popen.wait()
+        return codes
+
+    def freeze(self, robots) -> list[int]:
+        if self.pack_of:
+            return self._order("freeze", robots)
+        done = []
+        for k, c in self._processes("freeze", robots):
+            if c.alive:
+                c.popen.send_signal(signal.SIGSTOP)
+                c.frozen = True
+                done.append(k)
+        return done
+
+    def thaw(self, robots) -> list[int]:
+        if self.pack_of:
+            return self._order("thaw", robots)
+        done = []
+        for k, c in self._processes("thaw", robots):
+            if c.alive and c.frozen:
+                c.popen.send_signal(signal.SIGCONT)
+                c.frozen = False
+                done.append(k)
+        return done
+
+    def respawn(self, robots) -> list[int]:
+        if self.pack_of:
+            return self._order("restart", robots)
+        done = []
+        for k, c in self._processes("respawn", robots):
+            if not c.alive:
+                self.spawn(c.name)
+                done.append(k)
+        return done
+
+    def _processes(self, action: str, robots):
+        for k in robots:
+            c = self.children.get(f"robot-{k}")
+            if c is None:
+                log.warning("fault %s: no robot %s in this run", action, k)
+            else:
+                yield k, c
+
+    def _order(self, order: str, robots) -> list[int]:
+        """`order` (kill, freeze, thaw, restart) to each robot's pack; the robots it took it."""
+        done = []
+        for k in robots:
+            c = self.children.get(self.pack_of.get(k, ""))
+            if c is None or not c.alive or c.control_fd is None:
+                log.warning("fault %s: robot %s has no live pack in this run", order, k)
+                continue
+            try:
+                os.write(c.control_fd, f"{order} {k}\n".encode())
+            except OSError as exc:
+                log.warning("fault %s: robot %s's pack did not take the order: %s", order, k, exc)
+                continue
+            done.append(k)
+        return done
+
+
 @dataclass
 class LocalRun:
     """One run of one scenario as local OS processes."""
@@ -210,11 +288,9 @@ class LocalRun:
         self.creds = credentials.generate(self.scenario)
         on_disk = ("control", "viewer") if self.view else ("control",)
         self.rd = rundir.prepare(self.scenario, self.out, self.run_name, creds=self.creds, on_disk=on_disk)
-        # a packed run: robot -> the name of its agent process, and each packed robot's state
+        # a packed run: robot -> the name of its agent process
         self.pack_of = {k: f"pack-{j}" for j, ids in enumerate(self.scenario.packs()) for k in ids} \
             if self.scenario.pack > 1 else {}
-        self.pack_state = dict.fromkeys(self.pack_of, "alive")  # alive | frozen | dead
-        self.pack_restarts: dict[str, int] = {}
         self.keys = wire.Keys(self.rd.run)
         self.endpoint = self.listen or f"tcp/127.0.0.1:{free_port()}"
         rundir.update_meta(self.rd, endpoint=self.endpoint, backend="local")
@@ -223,13 +299,12 @@ class LocalRun:
         self.tick = 0
         self.finished = False
         self.stopping = threading.Event()
-        self.faults_done: list[dict] = []
-        self.later: list[Later] = []  # what is due after a fault's wall-clock duration
-        self.plan = self._plan()  # a bad [[faults]] entry fails here, before anything starts
+        # the process faults: a bad [[faults]] entry fails here, before anything starts
+        self.plan = faults.schedule(self.scenario, SCHEDULED_KINDS)
+        self.fault_runner: FaultRunner | None = None  # from the start, when the events can be sent
         self.session = None
         self.py = [sys.executable, "-m", "swarmbed.cli"]
         self.env = dict(os.environ, PYTHONUNBUFFERED="1", RUST_LOG=os.environ.get("RUST_LOG", "error"))
-        self.controls: list[wire.Control] = []
 
     # -- processes -------------------------------------------------------------------
 
@@ -335,15 +410,16 @@ class LocalRun:
             self.tick = c.tick
             self.finished = self.finished or c.state == wire.RunState.FINISHED
             self.cond.notify_all()
+        if self.fault_runner is not None:
+            self.fault_runner.on_clock(c.tick)
 
     def _on_control(self, sample) -> None:
         try:
             c = wire.decode(sample.payload.to_bytes(), wire.Control)
         except wire.WireError:
             return
-        with self.cond:
-            self.controls.append(c)
-            self.cond.notify_all()
+        if self.fault_runner is not None:
+            self.fault_runner.on_control(c)
 
     def _wait_alive(self, names: set[str], what: str) -> None:
         deadline = time.monotonic() + READY_TIMEOUT_S
@@ -364,108 +440,6 @@ class LocalRun:
             if rc is not None and not (rc == 0 and (name == "world" or self.finished)):
                 raise RunFailed(f"the {name} process died (exit code {rc}); the tail of {c.log_path}:\n{c.tail()}")
 
-    # -- faults ----------------------------------------------------------------------
-
-    def _plan(self) -> list[tuple[int, int, str, faults.Planned]]:
-        """(tick, order, action, fault) of the scheduled process faults: kill, freeze, restart."""
-        return [(p.tick, p.index, p.kind, p) for p in faults.schedule(self.scenario, ("kill", "freeze", "restart"))]
-
-    def _signal_robots(self, action: str, robots) -> list[int]:
-        """SIGKILL, SIGSTOP, SIGCONT or a new process for each robot; the robots it changed."""
-        if self.pack_of:
-            return self._order_packs(action, robots)
-        done = []
-        for k in robots:
-            c = self.children.get(f"robot-{k}")
-            if c is None:
-                log.warning("fault %s: no robot %s in this run", action, k)
-                continue
-            if action == "kill" and c.alive:
-                if c.frozen:
-                    c.frozen = False  # SIGKILL needs no SIGCONT; the process is gone either way
-                c.popen.send_signal(signal.SIGKILL)
-                c.popen.wait()
-            elif action == "freeze" and c.alive and not c.frozen:
-                c.popen.send_signal(signal.SIGSTOP)
-                c.frozen = True
-            elif action == "thaw" and c.alive and c.frozen:
-                c.popen.send_signal(signal.SIGCONT)
-                c.frozen = False
-            elif action == "respawn" and not c.alive:
-                c.restarts += 1
-                self.spawn(c.name)
-            else:
-                continue
-            done.append(k)
-        return done
-
-    def _order_packs(self, action: str, robots) -> list[int]:
-        """The same faults on packed robots: an order to the robot's pack, which acts on that robot
-        alone (`swarmbed.agent.pack`); the process, and the pack's other robots, go on."""
-        becomes = {"kill": ("dead", {"alive", "frozen"}), "freeze": ("frozen", {"alive"}),
-                   "thaw": ("alive", {"frozen"}), "respawn": ("alive", {"dead"})}
-        new, allowed = becomes[action]
-        done = []
-        for k in robots:
-            c = self.children.get(self.pack_of.get(k, ""))
-            if c is None or not c.alive or c.control_fd is None:
-                log.warning("fault %s: robot %s has no live pack in this run", action, k)
-                continue
-            if self.pack_state[k] not in allowed:
-                continue
-            order = "restart" if action == "respawn" else action
-            try:
-                os.write(c.control_fd, f"{order} {k}\n".encode())
-            except OSError as exc:
-                log.warning("fault %s: robot %s's pack did not take the order: %s", action, k, exc)
-                continue
-            self.pack_state[k] = new
-            if action == "respawn":
-                self.pack_restarts[f"robot-{k}"] = self.pack_restarts.get(f"robot-{k}", 0) + 1
-            done.append(k)
-        return done
-
-    def _log_fault(self, kind: str, robots, tick: int, **detail) -> None:
-        robots = [int(k) for k in robots]
-        self.faults_done.append({"tick": tick, "action": kind, "robots": robots, **detail})
-        if self.session is not None:
-            self.outbox.send(
-                self.keys.events,
-                wire.Event(tick, tick / TICK_HZ, "launcher", "fault", robots, faults.detail(kind, **detail)),
-            )
-
-    def do_scheduled(self, action: str, p: faults.Planned) -> None:
-        if action in ("kill", "restart"):
-            self._signal_robots("kill", p.robots)
-            if action == "restart":
-                # the new process starts now; the world keeps the robot out until end_tick and
-                # then puts it back, so the lockstep clock need not wait for a Python start-up
-                self._signal_robots("respawn", p.robots)
-            self._log_fault(p.kind, p.robots, p.tick, index=p.index, end_tick=p.end_tick)
-        elif action == "freeze":
-            frozen = self._signal_robots("freeze", p.robots)
-            if p.freeze_s is not None:
-                self.later.append(Later(time.monotonic() + p.freeze_s, "thaw", frozen, "freeze",
-                                               {"active": False, "index": p.index, "live": False, "control_id": ""}))
-            self._log_fault("freeze", p.robots, p.tick, index=p.index, frozen_s=p.freeze_s)
-
-    def do_live(self, c: wire.Control) -> None:
-        """A live process fault from `swarmbed fault` (`LiveProcessFault`: the steps a
-        container run takes too); --duration is wall-clock time here."""
-        f = LiveProcessFault.of(c)
-        robots = list(f.robots)
-        changed = {action: self._signal_robots(action, robots) for action in f.now}
-        self._log_fault(f.kind, robots, self.tick, **f.start_detail())
-        # a freeze thaws what it froze; a restart brings back what it killed
-        step = f.later_step(changed.get("freeze", robots), time.monotonic())
-        if step is not None:
-            self.later.append(step)
-
-    def _due_by_wall_clock(self) -> None:
-        for step in pop_due(self.later, time.monotonic()):
-            self._signal_robots(step.action, step.robots)
-            self._log_fault(step.kind, step.robots, self.tick, **step.detail)
-
     # -- the run ---------------------------------------------------------------------
 
     def start(self) -> None:
@@ -475,6 +449,8 @@ class LocalRun:
 
         self.session = bus.open_session([self.endpoint], credentials.Secret("control", self.creds["control"]))
         self.outbox = Outbox(self.session)
+        robots = ProcessRobots(self.children, self.spawn, self.pack_of)
+        self.fault_runner = FaultRunner(robots, self.plan, lambda ev: self.outbox.send(self.keys.events, ev)).start()
         self._subs = [
             self.session.declare_subscriber(self.keys.clock, self._on_clock),
             self.session.declare_subscriber(self.keys.control, self._on_control),
@@ -501,23 +477,12 @@ class LocalRun:
             from tqdm import tqdm
 
             bar = tqdm(total=total, unit="tick", desc=self.scenario.name, leave=False, dynamic_ncols=True)
-        plan = list(self.plan)
         try:
             while not self.stopping.is_set():
                 with self.cond:
-                    self.cond.wait(0.05 if self.later else 0.2)
+                    self.cond.wait(0.2)
                     tick = self.tick
-                    controls, self.controls = self.controls, []
                 self._check_children()
-                # the world has applied tick n's faults before it publishes clock n: acting on
-                # the clock never loses a tick (it stops serving a killed robot at its tick)
-                while plan and plan[0][0] <= tick:
-                    _, _, action, p = plan.pop(0)
-                    self.do_scheduled(action, p)
-                for c in controls:
-                    if c.kind in faults.PROCESS_KINDS:
-                        self.do_live(c)
-                self._due_by_wall_clock()
                 if bar is not None:
                     bar.update(max(0, tick - bar.n))
                 if self.children["world"].popen.poll() == 0:
@@ -529,6 +494,8 @@ class LocalRun:
     def stop(self) -> None:
         """Agents, world, radio, recorder, then router (after the launcher's own session), in
         that order; SIGKILL what lingers."""
+        if self.fault_runner is not None:
+            self.fault_runner.close()  # no fault after the end: no new process while the rest stop
         if getattr(self, "viewer", None) is not None:
             with contextlib.suppress(Exception):
                 self.viewer.close()
@@ -608,9 +575,9 @@ class LocalRun:
                 wall_time_s=time.monotonic() - t0,
                 failure=failure,
                 interrupted=interrupted,
-                faults=self.faults_done,
+                faults=self.fault_runner.done if self.fault_runner is not None else [],
                 exit_codes={n: c.popen.returncode for n, c in self.children.items() if c.popen is not None},
-                restarts={n: c.restarts for n, c in self.children.items() if c.restarts} | self.pack_restarts,
+                restarts={f"robot-{k}": n for k, n in self.fault_runner.restarts.items()} if self.fault_runner is not None else {},
             )
 
 

@@ -329,8 +329,7 @@ def test_fault_plan_is_the_launchers(tmp_path):
     assert freeze.freeze_s == 1.5 and freeze.end_tick is None  # thawed on the wall clock
     # a fraction is drawn per entry: the same robots as faults.targets, hence as a local run
     assert freeze.robots == faults.targets(sc, 1) and plan[3].robots == faults.targets(sc, 4)
-    local = LocalRun(sc, tmp_path / "local", listen="tcp/127.0.0.1:1")._plan()
-    assert [p for _t, _i, _a, p in local] == plan
+    assert LocalRun(sc, tmp_path / "local", listen="tcp/127.0.0.1:1").plan == plan
 
 
 PACKAGES = ("swarmbed", "agent", "world_server", "radio_emulator")

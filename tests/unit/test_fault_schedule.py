@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -283,3 +284,187 @@ def test_a_live_freeze_thaws_later_and_a_live_kill_has_nothing_later():
     assert freeze.later_step([3], 10.0) == fault_cli.Later(11.5, "thaw", [3], "freeze", freeze.end_detail())
     assert fault_cli.LiveProcessFault("kill", (2,), "c2", None).later_step([2], 10.0) is None
     assert fault_cli.LiveProcessFault("restart", (2,), "c3", None).later_step([2], 10.0) is None  # back at once
+
+
+# -- the fault runner, on real processes ---------------------------------------------------
+
+
+class Recorded:
+    """`launcher.ProcessRobots` over `sleep` processes, each call it gets written down."""
+
+    def __init__(self, tmp_path, ids, argv=("sleep", "60")):
+        import subprocess
+
+        from swarmbed.tools.launcher import Child, ProcessRobots
+
+        self.children: dict = {}
+
+        def spawn(name):
+            c = self.children.get(name) or Child(name, list(argv), tmp_path / f"{name}.log")
+            self.children[name] = c
+            c.popen = subprocess.Popen(c.argv)
+            return c
+
+        for k in ids:
+            spawn(f"robot-{k}")
+        self.robots = ProcessRobots(self.children, spawn, {})
+        self.calls: list[tuple[str, list[int]]] = []
+
+    def __getattr__(self, action):  # kill, freeze, thaw, respawn
+        def call(robots):
+            self.calls.append((action, list(robots)))
+            return getattr(self.robots, action)(robots)
+        return call
+
+    def proc(self, k):
+        return self.children[f"robot-{k}"].popen
+
+    def status(self, k):
+        import psutil
+
+        return psutil.Process(self.proc(k).pid).status()
+
+    def stop(self):
+        for c in self.children.values():
+            if c.alive:
+                c.popen.kill()
+                c.popen.wait()
+
+
+class Log:
+    """What the runner publishes, waited on."""
+
+    def __init__(self):
+        import threading
+
+        self.events: list[wire.Event] = []
+        self.cv = threading.Condition()
+
+    def __call__(self, ev):
+        with self.cv:
+            self.events.append(ev)
+            self.cv.notify_all()
+
+    def wait(self, n, timeout_s=10.0):
+        with self.cv:
+            assert self.cv.wait_for(lambda: len(self.events) >= n, timeout_s), self.events
+        return [(e.detail["fault"], e.tick, e.robots, e.detail["active"]) for e in self.events]
+
+
+@pytest.fixture
+def robots(tmp_path):
+    r = Recorded(tmp_path, (1, 2, 3, 4))
+    yield r
+    r.stop()
+
+
+def _live(kind, robots, duration=None, cid="c"):
+    params = {"id": cid} | ({} if duration is None else {"duration_s": duration})
+    return wire.Control(kind, list(robots), params)
+
+
+def test_the_runner_does_the_schedule_at_its_ticks_and_thaws_on_the_wall_clock(robots):
+    import psutil
+
+    sc = swarm(4, 1, Fault(time_s=0.1, kind="freeze", robots=(2,), duration_s=0.3),
+               Fault(time_s=0.2, kind="kill", robots=(1,)),
+               Fault(time_s=0.4, kind="restart", robots=(3,), duration_s=1.0))
+    log = Log()
+    runner = fault_cli.FaultRunner(robots, faults.schedule(sc, fault_cli.SCHEDULED_KINDS), log).start()
+    old3 = robots.proc(3).pid
+    try:
+        runner.on_clock(4)  # before any
+        runner.on_clock(10)  # the freeze (tick 5) and the kill (tick 10), in their order
+        t0 = time.monotonic()
+        assert log.wait(2) == [("freeze", 5, [2], 1), ("kill", 10, [1], 1)]
+        assert robots.status(2) == psutil.STATUS_STOPPED and robots.proc(1).poll() == -9
+        assert log.wait(3)[2] == ("freeze", 10, [2], 0)  # thawed, at the last tick seen
+        assert 0.25 < time.monotonic() - t0 < 5.0 and robots.status(2) != psutil.STATUS_STOPPED
+        runner.on_clock(20)
+        assert log.wait(4)[3] == ("restart", 20, [3], 1)
+        assert robots.proc(3).pid != old3 and robots.proc(3).poll() is None  # a new process, now
+    finally:
+        done = runner.close()
+    assert robots.calls == [("freeze", [2]), ("kill", [1]), ("thaw", [2]), ("kill", [3]), ("respawn", [3])]
+    assert [(d["action"], d["tick"], d["live"], d.get("active", True)) for d in done] == [
+        ("freeze", 5, False, True), ("kill", 10, False, True), ("freeze", 10, False, False), ("restart", 20, False, True)]
+    assert done[1]["exit_codes"] == {"1": -9} and done[3]["end_tick"] == 20 + 50
+    assert runner.restarts == {3: 1} and runner.state == {1: "dead"}
+    ev = log.events[0]
+    assert (ev.source, ev.kind, ev.sim_time_s, ev.detail["index"], ev.detail["frozen_s"]) == ("launcher", "fault", 0.1, 0, 0.3)
+
+
+def test_the_runner_does_live_orders_at_the_last_tick_and_undoes_them_after_their_duration(robots):
+    log = Log()
+    runner = fault_cli.FaultRunner(robots, [], log).start()
+    try:
+        runner.on_clock(40)
+        runner.on_clock(30)  # late: the tick does not go back
+        runner.on_control(_live("radio_blackout", [1]))  # the radio's, not the runner's
+        runner.on_control(_live("freeze", [1, 2], 0.2, "f"))
+        runner.on_control(_live("freeze", [2], None, "f2"))  # frozen already: nothing to do
+        runner.on_control(_live("restart", [3], 0.2, "r"))
+        assert log.wait(5) == [("freeze", 40, [1, 2], 1), ("freeze", 40, [2], 1), ("restart", 40, [3], 1),
+                               ("freeze", 40, [1, 2], 0), ("restart", 40, [3], 0)]
+        assert robots.proc(3).poll() is None and robots.status(1) != "stopped"
+        runner.on_control(_live("restart", [4]))  # killed and back at once
+        runner.on_control(_live("kill", [4], None, "k"))
+        assert log.wait(7)[5:] == [("restart", 40, [4], 1), ("kill", 40, [4], 1)]
+    finally:
+        done = runner.close()
+    assert robots.calls == [("freeze", [1, 2]), ("kill", [3]), ("thaw", [1, 2]), ("respawn", [3]),
+                            ("kill", [4]), ("respawn", [4]), ("kill", [4])]
+    assert [e.detail["control_id"] for e in log.events] == ["f", "f2", "r", "f", "r", "c", "k"]
+    assert all(e.detail["live"] == 1 for e in log.events) and log.events[0].detail["duration_s"] == 0.2
+    assert done[-1]["exit_codes"] == {"4": -9} and runner.restarts == {3: 1, 4: 1}
+    assert robots.proc(4).poll() == -9
+
+
+def test_the_runner_acts_only_on_robots_in_a_state_for_the_step(robots):
+    log = Log()
+    runner = fault_cli.FaultRunner(robots, [], log).start()
+    try:
+        runner.on_control(_live("thaw", [1]))  # not frozen
+        runner.on_control(_live("freeze", [2]))
+        runner.on_control(_live("kill", [2]))  # a frozen robot is killed
+        runner.on_control(_live("kill", [2]))  # dead already
+        runner.on_control(_live("freeze", [2]))  # dead: nothing to freeze
+        runner.on_control(_live("restart", [2]))  # a dead robot back
+        log.wait(6)
+    finally:
+        runner.close()
+    assert robots.calls == [("freeze", [2]), ("kill", [2]), ("respawn", [2])]
+    assert robots.proc(2).poll() is None and runner.state == {}
+
+
+def test_a_step_that_fails_is_said_and_the_runner_goes_on(tmp_path, caplog):
+    missing = Recorded(tmp_path, (1, 2), argv=("sleep", "60"))
+    try:
+        missing.children["robot-1"].argv = [str(tmp_path / "no-such-program")]
+        log = Log()
+        runner = fault_cli.FaultRunner(missing, [], log).start()
+        runner.on_control(_live("restart", [1]))  # the respawn raises: nothing logged for it
+        runner.on_control(_live("kill", [2]))
+        assert log.wait(1) == [("kill", 0, [2], 1)]
+        runner.close()
+        assert "fault runner" in caplog.text and "no-such-program" in caplog.text
+        assert [c for c, _ in missing.calls] == ["kill", "respawn", "kill"]
+    finally:
+        missing.stop()
+
+
+def test_nothing_is_done_after_the_runner_is_closed(robots):
+    log = Log()
+    runner = fault_cli.FaultRunner(robots, [], log).start()
+    runner.on_control(_live("freeze", [1], 0.3))
+    log.wait(1)
+    assert runner.close() == runner.done and len(runner.done) == 1
+    runner.on_control(_live("kill", [2]))
+    time.sleep(0.5)  # past the freeze's duration: its thaw is not done either
+    assert robots.calls == [("freeze", [1])] and len(log.events) == 1 and robots.proc(2).poll() is None
+
+
+def test_the_runner_refuses_a_schedule_it_cannot_carry_out():
+    sc = swarm(4, 1, Fault(time_s=0.1, kind="radio_blackout", robots=(2,), duration_s=0.3))
+    with pytest.raises(ValueError, match="radio_blackout"):
+        fault_cli.FaultRunner(None, faults.schedule(sc), print)
