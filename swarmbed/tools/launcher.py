@@ -235,6 +235,8 @@ class ProcessRobots:
         done = []
         for k, c in self._processes("respawn", robots):
             if not c.alive:
+                # spawned on the fault runner's thread, so its parent-death SIGTERM comes when
+                # that thread ends: when the runner is closed, as the run stops
                 self.spawn(c.name)
                 done.append(k)
         return done
