@@ -240,8 +240,9 @@ class FaultRunner:
                 elif item is not None:
                     self._scheduled(item)
                 for step in pop_due(self._later, time.monotonic()):
+                    tick = self.tick
                     self._act(step.action, step.robots)
-                    self._record(step.kind, step.robots, self.tick, **step.detail)
+                    self._record(step.kind, step.robots, tick, **step.detail)
             except Exception:  # one step that failed does not end the faults of the run
                 log.exception("fault runner: %s failed", item or "a thaw or return")
 
@@ -262,10 +263,13 @@ class FaultRunner:
         self._record(p.kind, p.robots, p.tick, account, index=p.index, end_tick=p.end_tick)
 
     def _live(self, f: LiveProcessFault) -> None:
+        # logged at the tick seen when it is taken up: a kill answers once the process is
+        # down (a container's `docker wait`), and the world may have seen it go before that
+        tick = self.tick
         changed = {action: self._act(action, f.robots) for action in f.now}
         codes = changed.get("kill", {}) if f.kind == "kill" else None
         account = {"exit_codes": {str(k): c for k, c in codes.items()}} if codes is not None else None
-        self._record(f.kind, f.robots, self.tick, account, **f.start_detail())
+        self._record(f.kind, f.robots, tick, account, **f.start_detail())
         # a freeze thaws what it froze; a restart brings back every robot it named
         step = f.later_step(changed.get("freeze", f.robots), time.monotonic())
         if step is not None and step.robots:

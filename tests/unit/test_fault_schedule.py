@@ -319,10 +319,16 @@ class Recorded:
     def proc(self, k):
         return self.children[f"robot-{k}"].popen
 
-    def status(self, k):
+    def stopped(self, k, want: bool, timeout_s: float = 5.0) -> bool:
+        """Whether robot k's process is stopped (SIGSTOP) as `want`, within `timeout_s`: the
+        kernel stops or resumes a process when it next runs, not when the signal is sent."""
         import psutil
 
-        return psutil.Process(self.proc(k).pid).status()
+        p = psutil.Process(self.proc(k).pid)
+        deadline = time.monotonic() + timeout_s
+        while (p.status() == psutil.STATUS_STOPPED) != want and time.monotonic() < deadline:
+            time.sleep(0.01)  # polling the kernel's view of the process
+        return (p.status() == psutil.STATUS_STOPPED) == want
 
     def stop(self):
         for c in self.children.values():
@@ -364,8 +370,6 @@ def _live(kind, robots, duration=None, cid="c"):
 
 
 def test_the_runner_does_the_schedule_at_its_ticks_and_thaws_on_the_wall_clock(robots):
-    import psutil
-
     sc = swarm(4, 1, Fault(time_s=0.1, kind="freeze", robots=(2,), duration_s=0.3),
                Fault(time_s=0.2, kind="kill", robots=(1,)),
                Fault(time_s=0.4, kind="restart", robots=(3,), duration_s=1.0))
@@ -377,9 +381,9 @@ def test_the_runner_does_the_schedule_at_its_ticks_and_thaws_on_the_wall_clock(r
         runner.on_clock(10)  # the freeze (tick 5) and the kill (tick 10), in their order
         t0 = time.monotonic()
         assert log.wait(2) == [("freeze", 5, [2], 1), ("kill", 10, [1], 1)]
-        assert robots.status(2) == psutil.STATUS_STOPPED and robots.proc(1).poll() == -9
+        assert robots.stopped(2, True) and robots.proc(1).poll() == -9
         assert log.wait(3)[2] == ("freeze", 10, [2], 0)  # thawed, at the last tick seen
-        assert 0.25 < time.monotonic() - t0 < 5.0 and robots.status(2) != psutil.STATUS_STOPPED
+        assert 0.25 < time.monotonic() - t0 < 5.0 and robots.stopped(2, False)
         runner.on_clock(20)
         assert log.wait(4)[3] == ("restart", 20, [3], 1)
         assert robots.proc(3).pid != old3 and robots.proc(3).poll() is None  # a new process, now
@@ -406,7 +410,7 @@ def test_the_runner_does_live_orders_at_the_last_tick_and_undoes_them_after_thei
         runner.on_control(_live("restart", [3], 0.2, "r"))
         assert log.wait(5) == [("freeze", 40, [1, 2], 1), ("freeze", 40, [2], 1), ("restart", 40, [3], 1),
                                ("freeze", 40, [1, 2], 0), ("restart", 40, [3], 0)]
-        assert robots.proc(3).poll() is None and robots.status(1) != "stopped"
+        assert robots.proc(3).poll() is None and robots.stopped(1, False)
         runner.on_control(_live("restart", [4]))  # killed and back at once
         runner.on_control(_live("kill", [4], None, "k"))
         assert log.wait(7)[5:] == [("restart", 40, [4], 1), ("kill", 40, [4], 1)]
