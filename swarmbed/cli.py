@@ -19,7 +19,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "replay": ("swarmbed.tools.replay", "turn a run's MCAP log into a Rerun recording (or open the viewer)"),
     "bench": ("swarmbed.tools.bench", "the scaling benchmark: real-time factor, latency, CPU and memory against N"),
     "scenario": ("swarmbed.tools.floorplan", "generate scenarios: office floors drawn from a seed"),
-    "deploy": ("swarmbed.tools.deploy", "container image, compose files and cluster manifests"),
+    "deploy": ("swarmbed.tools.deploy.cli", "container image, compose files and cluster manifests"),
     "fault": ("swarmbed.tools.faults", "inject a fault into a live run"),
     "router": ("swarmbed.tools.router", "the Zenoh router of a run, with authentication and the access-control list"),
     "world": ("swarmbed.world.process", "the world server: physics, sensors, clock; the only ground truth"),

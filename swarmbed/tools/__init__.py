@@ -9,5 +9,5 @@
   replay          Rerun recordings;  webview: the browser viewer
   report          metrics and plots;  paper_metrics, coverage
   bench           the scaling benchmark;  floorplan, floor_sweep: generated floors
-  deploy, stack   container image, compose files, Kubernetes and Swarm
+  deploy          container image, compose files, Kubernetes and Swarm (a package)
 """

@@ -788,7 +788,7 @@ def _run(args, view_url: str | None = None) -> int:
     out, runs = plan_runs(args)
     clear_earlier_runs(out, [p for p, _ in runs])
     if args.backend == "docker":
-        from swarmbed.tools import deploy
+        from swarmbed.tools.deploy import compose
 
         if any(sc.pack > 1 for _, sc in runs):
             raise ConfigError("--backend docker runs one container per robot: packing (pack > 1) is for local runs")
@@ -797,10 +797,10 @@ def _run(args, view_url: str | None = None) -> int:
             runs = [(p, sc.replace(agent=replace(sc.agent, telemetry_with_cmd=False))) for p, sc in runs]
         rc = 0
         for path, sc in runs:
-            rc = max(rc, deploy.run_scenario_docker(sc, path, view=bool(args.view), view_url=view_url))
+            rc = max(rc, compose.run_scenario_docker(sc, path, view=bool(args.view), view_url=view_url))
         return rc
     if args.backend == "swarm":  # a stack on Docker Swarm mode (one zone; `deploy stack --zones` for more)
-        from swarmbed.tools import stack
+        from swarmbed.tools.deploy import stack
 
         return max(stack.run_scenario_swarm(sc, path) for path, sc in runs)
 

@@ -8,7 +8,8 @@ from dataclasses import dataclass
 
 import pytest
 
-from swarmbed.tools import deploy
+from swarmbed.tools.deploy import host
+from swarmbed.tools.deploy import image as deploy_image
 
 
 def _docker_ok() -> bool:
@@ -47,10 +48,10 @@ def built() -> Built:
     """swarmbed:<version>, built once per session: seconds when warm, a build from nothing
     when the cache is empty (as in CI), which test_image_builds_from_nothing then checks
     instead of paying for a second one."""
-    recipe = deploy.BaseRecipe(deploy.debian_mirror())
-    tarball = deploy.cache_root() / "base" / f"{recipe.key}.tar"
+    recipe = deploy_image.BaseRecipe(deploy_image.debian_mirror())
+    tarball = host.cache_root() / "base" / f"{recipe.key}.tar"
     cold = not _image_exists(recipe.tag) and not tarball.exists()
-    tag, times = deploy.build_image()
+    tag, times = deploy_image.build_image()
     print(f"image {tag} ({'cold' if cold else 'warm'}): {times}")
     return Built(tag, times, cold)
 

@@ -19,7 +19,7 @@ import yaml
 from mcap.reader import make_reader
 
 from swarmbed.core.scenario import load
-from swarmbed.tools import deploy
+from swarmbed.tools.deploy import compose
 
 
 @pytest.fixture
@@ -28,7 +28,7 @@ def compose_run(tmp_path, image, containers):
     made = []
 
     def make(scenario, **kw):
-        rd, path = deploy.write_compose(scenario, tmp_path / "run", tmp_path / "compose.yaml", image=image, **kw)
+        rd, path = compose.write_compose(scenario, tmp_path / "run", tmp_path / "compose.yaml", image=image, **kw)
         made.append(rd.run)
         return rd, path
 
@@ -39,7 +39,7 @@ def compose_run(tmp_path, image, containers):
 
 def _compose(path, *args, timeout=120):
     spec = yaml.safe_load(path.read_text())
-    argv = deploy.compose_command() + ["-p", spec["x-swarmbed"]["project"], "-f", str(path), *args]
+    argv = compose.compose_command() + ["-p", spec["x-swarmbed"]["project"], "-f", str(path), *args]
     return subprocess.run(argv, capture_output=True, text=True, timeout=timeout)
 
 
@@ -107,7 +107,7 @@ def test_corridor_through_compose_gives_a_valid_mcap(compose_run, image, contain
     sc = load("paper_corridor")
     rd, path = compose_run(sc)
     t0 = time.monotonic()
-    code = deploy.run_compose(path, rd.path, timeout_s=300)
+    code = compose.run_compose(path, rd.path, timeout_s=300)
     took = time.monotonic() - t0
     print(f"corridor through compose: exit {code} in {took:.0f} s")
     logs = {p.name: p.read_text()[-1500:] for p in rd.logs.glob("*.log")}
@@ -142,7 +142,7 @@ def test_two_routers_meshed_in_compose(compose_run):
     rd, path = compose_run(sc, zones=2)
     spec = yaml.safe_load(path.read_text())
     assert "router-1" in spec["services"][f"robot-{sc.robot_ids[-1]}"]["command"][-3]
-    code = deploy.run_compose(path, rd.path, timeout_s=300)
+    code = compose.run_compose(path, rd.path, timeout_s=300)
     logs = {p.name: p.read_text()[-1500:] for p in rd.logs.glob("*.log")}
     assert code == 0, logs.get("world.log", logs)
     _assert_no_tracebacks(rd.logs)
@@ -223,7 +223,7 @@ def test_container_faults_scheduled_and_live(compose_run):
     t.start()
     try:
         t0 = time.monotonic()
-        outcome = deploy.execute_compose(path, rd.path, 300)
+        outcome = compose.execute_compose(path, rd.path, 300)
         code, done = outcome.code, outcome.faults
         print(f"container faults run: exit {code} in {time.monotonic() - t0:.0f} s; {outcome.exit_codes}")
         t.join(10)
@@ -305,7 +305,7 @@ def test_live_container_faults_carry_the_runs_tick_and_their_duration(compose_ru
     t.start()
     try:
         t0 = time.monotonic()
-        outcome = deploy.execute_compose(path, rd.path, 300)
+        outcome = compose.execute_compose(path, rd.path, 300)
         print(f"live container faults run: exit {outcome.code} in {time.monotonic() - t0:.0f} s; {outcome.exit_codes}")
         t.join(10)
     finally:
@@ -386,7 +386,7 @@ def test_twelve_robot_containers_three_beacons_killed_and_refilled(tmp_path, ima
     out = tmp_path / "run"
     try:
         t0 = time.monotonic()
-        code = deploy.run_scenario_docker(sc, out)
+        code = compose.run_scenario_docker(sc, out)
         print(f"12 robot containers, {duration_s:.0f} s, {victims} killed at {kill_s} s: exit {code} "
               f"in {time.monotonic() - t0:.0f} s")
     finally:

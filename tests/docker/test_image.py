@@ -9,7 +9,8 @@ import time
 
 import pytest
 
-from swarmbed.tools import deploy
+from swarmbed.tools.deploy import host
+from swarmbed.tools.deploy import image as deploy_image
 
 VERBS = ("router", "world", "radio", "agent", "record")
 
@@ -32,14 +33,14 @@ def test_image_builds_from_nothing(built, tmp_path):
     made: list[str] = []
     try:
         if built.cold:
-            tag, times, cache = built.tag, built.times, deploy.cache_root()
+            tag, times, cache = built.tag, built.times, host.cache_root()
         else:
             tag = f"swarmbed-test:cold-{os.getpid()}"
-            base = deploy.BaseRecipe(deploy.debian_mirror(), repository=f"swarmbed-test-base-{os.getpid()}")
+            base = deploy_image.BaseRecipe(deploy_image.debian_mirror(), repository=f"swarmbed-test-base-{os.getpid()}")
             made += [tag, base.tag]
             cache = tmp_path / "cache"
             t0 = time.monotonic()
-            built_tag, times = deploy.build_image(tag=tag, cache=cache, base_repository=base.repository)
+            built_tag, times = deploy_image.build_image(tag=tag, cache=cache, base_repository=base.repository)
             print(f"cold build: {time.monotonic() - t0:.0f} s {times}")
             assert built_tag == tag
         assert times["base_s"] > 5  # mmdebstrap ran: the base was made here, not found
@@ -93,7 +94,7 @@ def test_warm_build_reuses_the_base_and_dependency_layers(image):
     project's own layer may change (it does when someone edited the source meanwhile)."""
     before = _layers(image)
     t0 = time.monotonic()
-    tag, times = deploy.build_image()
+    tag, times = deploy_image.build_image()
     print(f"warm build: {time.monotonic() - t0:.1f} s {times}")
     after = _layers(tag)
     assert tag == image and len(after) == len(before) == 4  # base, dependency venv, project wheel, its install
@@ -119,7 +120,7 @@ def test_image_has_no_wheels_or_credentials(image):
 def test_shipped_scenarios_load_by_name_in_the_image(image):
     """`swarmbed run hall` in a container: the image's wheel carries scenarios/*.toml, and
     the loader finds them there, with no source checkout in the image."""
-    names = sorted(p.stem for p in (deploy.REPO / "scenarios").glob("*.toml"))
+    names = sorted(p.stem for p in (deploy_image.CHECKOUT / "scenarios").glob("*.toml"))
     probe = ("import sys; from swarmbed import scenario as s; print(s.SCENARIO_DIR); "
              "print(' '.join(s.resolve_path(n).stem for n in sys.argv[1:] if s.load(n).robot_ids))")
     out = subprocess.run(["docker", "run", "--rm", "--read-only", "--user", "12345:12345", "--entrypoint", "python3",

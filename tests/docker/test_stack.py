@@ -24,7 +24,7 @@ import yaml
 from mcap.reader import make_reader
 
 from swarmbed.core.scenario import Fault, load
-from swarmbed.tools import deploy, stack
+from swarmbed.tools.deploy import host, layout, stack
 
 DIGESTS = Path(__file__).resolve().parent.parent / "scenarios" / "digests.json"
 
@@ -33,7 +33,7 @@ DIGESTS = Path(__file__).resolve().parent.parent / "scenarios" / "digests.json"
 def stack_image(built) -> str:
     """The session's image under a tag of this file's own: other work on the machine rebuilds
     `swarmbed:<version>` from its own tree, and a task resolves its tag when it starts."""
-    tag = f"swarmbed-stack-test:{deploy.version()}"
+    tag = f"swarmbed-stack-test:{host.version()}"
     subprocess.run(["docker", "tag", built.tag, tag], check=True, capture_output=True)
     return tag
 
@@ -122,7 +122,7 @@ def test_docker_reads_the_stack_file_and_ignores_nothing(swarm_run):
     assert set(spec["secrets"]) == {"credentials", "world", "radio", "recorder"} | {f"robot-{k}" for k in sc.robot_ids}
     # zones meshed as in compose: router-1 connects to router; zone 1's robots to router-1
     assert services["router-1"]["command"][-2:] == ["--connect", "tcp/router:7447"]
-    zone1 = deploy.zones_of(sc.robot_ids, 2)[1]
+    zone1 = layout.zones_of(sc.robot_ids, 2)[1]
     for k in sc.robot_ids:
         want = "router-1" if k in zone1 else "router"
         assert f"tcp/{want}:7447" in services[f"robot-{k}"]["command"], k
@@ -242,7 +242,7 @@ def test_two_zone_hall_on_an_existing_swarm_refills_a_killed_beacon(existing_swa
     print("hole:", hole)
     assert hole["robot"] == victim and summary["holes_refilled"] == 1, summary["holes"]
     assert hole["refilled_by"] != victim and hole["time_to_refill_s"] <= 35.0
-    zone1 = deploy.zones_of(sc.robot_ids, 2)[1]
+    zone1 = layout.zones_of(sc.robot_ids, 2)[1]
     assert all(log.telemetry[k].tick.size > 0 for k in zone1)  # zone 1's robots reached the recorder across the mesh
     assert not rd.meta["swarm_made"]
     after = _engine()

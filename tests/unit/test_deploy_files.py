@@ -17,7 +17,17 @@ import yaml
 
 from swarmbed.cli import main
 from swarmbed.core.scenario import load
-from swarmbed.tools import deploy, rundir
+from swarmbed.tools import rundir
+from swarmbed.tools.deploy import (
+    compose,
+    containers,
+    files,
+    image,
+    kubernetes,
+    layout,
+    validate,
+)
+from swarmbed.tools.deploy.host import DeployError
 
 
 @pytest.fixture
@@ -27,7 +37,7 @@ def corridor():
 
 def _compose(scenario, tmp_path, **kw):
     rd = rundir.prepare(scenario, tmp_path / "run", "t1")
-    return rd, deploy.compose_spec(scenario, rd, image="swarmbed:test", user="1000:1000", **kw)
+    return rd, compose.compose_spec(scenario, rd, image="swarmbed:test", user="1000:1000", **kw)
 
 
 def visible_files(spec: dict, name: str, run_dir: Path) -> set[str]:
@@ -134,18 +144,18 @@ def test_secret_files_point_into_the_run_folder(corridor, tmp_path):
 
 def test_compose_validates_against_the_compose_spec(corridor, tmp_path):
     _rd, spec = _compose(corridor, tmp_path, zones=1)
-    assert deploy.validate_compose(spec) == []
+    assert validate.validate_compose(spec) == []
     bad = copy.deepcopy(spec)
     bad["services"]["world"]["depends_onn"] = ["router"]
     bad["services"]["radio"]["init"] = "yes"
-    errors = deploy.validate_compose(bad)
+    errors = validate.validate_compose(bad)
     assert any("depends_onn" in e for e in errors) and any("services/radio/init" in e for e in errors)
 
 
 def test_two_zones_mesh_the_routers(corridor, tmp_path):
     sc = corridor.with_robot_count(6)
     _rd, spec = _compose(sc, tmp_path, zones=2)
-    assert deploy.validate_compose(spec) == []
+    assert validate.validate_compose(spec) == []
     r1 = spec["services"]["router-1"]["command"]
     assert r1[r1.index("--connect") + 1] == "tcp/router:7447"
     assert r1[r1.index("--index") + 1] == "1"
@@ -158,16 +168,16 @@ def test_two_zones_mesh_the_routers(corridor, tmp_path):
 
 @pytest.mark.parametrize("n,zones,sizes", [(3, 1, [3]), (7, 2, [4, 3]), (10, 3, [4, 3, 3]), (2, 2, [1, 1])])
 def test_zones_split_contiguously(n, zones, sizes):
-    groups = deploy.zones_of(range(n), zones)
+    groups = layout.zones_of(range(n), zones)
     assert [len(g) for g in groups] == sizes
     assert [k for g in groups for k in g] == list(range(n))
 
 
 def test_zones_refuse_nonsense():
     with pytest.raises(Exception, match="--zones 0"):
-        deploy.zones_of(range(3), 0)
+        layout.zones_of(range(3), 0)
     with pytest.raises(Exception, match="more zones"):
-        deploy.zones_of(range(2), 3)
+        layout.zones_of(range(2), 3)
 
 
 def test_write_compose_and_cli(tmp_path):
@@ -176,7 +186,7 @@ def test_write_compose_and_cli(tmp_path):
     assert main(["deploy", "compose", "minimal", "--robots", "3", "--seed", "7", "--duration", "2",
                  "-o", str(file), "--out", str(out), "--image", "swarmbed:test"]) == 0
     spec = yaml.safe_load(file.read_text())
-    assert deploy.validate_compose(spec) == []
+    assert validate.validate_compose(spec) == []
     assert {f"robot-{k}" for k in range(3)} <= set(spec["services"])
     meta = json.loads((out / "run.json").read_text())
     assert meta["backend"] == "docker" and meta["compose_project"] == spec["x-swarmbed"]["project"]
@@ -187,9 +197,9 @@ def test_write_compose_and_cli(tmp_path):
 def test_manifests_validate_and_map_ordinals_to_robot_ids(tmp_path):
     sc = load("paper_corridor").with_robot_count(7)
     rd = rundir.prepare(sc, tmp_path / "run", "k1")
-    docs, secrets = deploy.k8s_manifests(sc, rd, image="swarmbed:test", zones=2)
+    docs, secrets = kubernetes.k8s_manifests(sc, rd, image="swarmbed:test", zones=2)
     for d in docs + secrets:
-        assert deploy.validate_k8s(d) == [], (d["kind"], d["metadata"]["name"])
+        assert validate.validate_k8s(d) == [], (d["kind"], d["metadata"]["name"])
     sets = [d for d in docs if d["kind"] == "StatefulSet"]
     covered = []
     for s in sets:
@@ -213,13 +223,13 @@ def test_manifests_validate_and_map_ordinals_to_robot_ids(tmp_path):
 def test_manifest_validation_catches_mistakes(tmp_path):
     sc = load("minimal")
     rd = rundir.prepare(sc, tmp_path / "run", "k2")
-    docs, _secrets = deploy.k8s_manifests(sc, rd)
+    docs, _secrets = kubernetes.k8s_manifests(sc, rd)
     sts = copy.deepcopy(next(d for d in docs if d["kind"] == "StatefulSet"))
     sts["spec"]["template"]["spec"]["containers"][0]["imagePullPolicyy"] = "Never"
     del sts["spec"]["selector"]
-    errors = deploy.validate_k8s(sts)
+    errors = validate.validate_k8s(sts)
     assert any("imagePullPolicyy" in e for e in errors) and any("selector" in e for e in errors)
-    assert deploy.validate_k8s({"kind": "CronJob"})[0].startswith("kind 'CronJob' has no vendored schema")
+    assert validate.validate_k8s({"kind": "CronJob"})[0].startswith("kind 'CronJob' has no vendored schema")
 
 
 def test_write_manifests_cli(tmp_path):
@@ -234,13 +244,13 @@ def test_write_manifests_cli(tmp_path):
 
 
 def test_shipped_manifests_are_valid_and_current(tmp_path):
-    """deploy/k8s/swarmbed.yaml is the example of deploy/k8s/README.md: valid, and laid out
+    """swarmbed/tools/deploy/data/k8s/swarmbed.yaml is the example of its README.md beside it: valid, and laid out
     as the generator lays it out today (the scenario text in its ConfigMap may lag behind
     the parameters' defaults: that is data, not layout)."""
-    shipped = list(yaml.safe_load_all((deploy.DEPLOY_DIR / "k8s" / "swarmbed.yaml").read_text()))
+    shipped = list(yaml.safe_load_all(files.data("k8s", "swarmbed.yaml").read_text()))
     for d in shipped:
-        assert deploy.validate_k8s(d) == [], (d["kind"], d["metadata"]["name"])
-    deploy.write_manifests(load("paper_corridor"), tmp_path, run_name="corridor", zones=2)
+        assert validate.validate_k8s(d) == [], (d["kind"], d["metadata"]["name"])
+    kubernetes.write_manifests(load("paper_corridor"), tmp_path, run_name="corridor", zones=2)
     fresh = list(yaml.safe_load_all((tmp_path / "swarmbed.yaml").read_text()))
 
     def without_meta(docs):
@@ -251,7 +261,7 @@ def test_shipped_manifests_are_valid_and_current(tmp_path):
         return docs
 
     assert without_meta(shipped) == without_meta(fresh), (
-        "deploy/k8s/swarmbed.yaml is stale: regenerate it as deploy/k8s/README.md says")
+        "data/k8s/swarmbed.yaml is stale: regenerate it as data/k8s/README.md says")
 
 
 def test_debian_mirror_from_apt_sources(tmp_path):
@@ -261,18 +271,18 @@ def test_debian_mirror_from_apt_sources(tmp_path):
         "Suites: bookworm bookworm-updates\nComponents: main\n\n"
         "Types: deb\nURIs: http://mirror.example/debian-security\nSuites: bookworm-security\nComponents: main\n"
     )
-    assert deploy.debian_mirror(tmp_path) == "http://mirror.example/debian"
+    assert image.debian_mirror(tmp_path) == "http://mirror.example/debian"
     empty = tmp_path / "none"
     empty.mkdir()
-    assert deploy.debian_mirror(empty) == "http://deb.debian.org/debian"
+    assert image.debian_mirror(empty) == "http://deb.debian.org/debian"
     (empty / "sources.list").write_text("deb http://old.example/debian bookworm main\n")
-    assert deploy.debian_mirror(empty) == "http://old.example/debian"
+    assert image.debian_mirror(empty) == "http://old.example/debian"
 
 
 def test_base_recipe_key_follows_the_recipe():
-    a = deploy.BaseRecipe("http://m/debian")
-    assert a.key == deploy.BaseRecipe("http://m/debian").key
-    assert a.key != deploy.BaseRecipe("http://m/debian", include=("python3",)).key
+    a = image.BaseRecipe("http://m/debian")
+    assert a.key == image.BaseRecipe("http://m/debian").key
+    assert a.key != image.BaseRecipe("http://m/debian", include=("python3",)).key
     assert a.tag == f"swarmbed-base:{a.key}"
     argv = a.mmdebstrap_argv(Path("r.tar"))
     assert argv[:3] == ["mmdebstrap", "--variant=apt", "--include=python3,python3-venv,ca-certificates"]
@@ -282,30 +292,30 @@ def test_base_recipe_key_follows_the_recipe():
 def test_runtime_requirements_pin_the_venv():
     import importlib.metadata as md
 
-    pins = dict(p.split("==") for p in deploy.runtime_requirements())
+    pins = dict(p.split("==") for p in image.runtime_requirements())
     assert pins["eclipse-zenoh"] == md.version("eclipse-zenoh")
     assert pins["numpy"] == md.version("numpy")
     assert "pytest" not in pins and "swarmbed" not in pins  # test extras and the project itself stay out
-    image = dict(p.split("==") for p in deploy.runtime_requirements(leave_out=deploy.IMAGE_LEAVES_OUT))
+    in_image = dict(p.split("==") for p in image.runtime_requirements(leave_out=image.IMAGE_LEAVES_OUT))
     # the viewer and the plots stay out of the image, and what only they need (pyarrow) with them;
     # what a run's processes import stays in, also when only a left-out package named it too
     assert "rerun-sdk" in pins and "pyarrow" in pins
-    assert not {"rerun-sdk", "pyarrow", "matplotlib", "pillow"} & set(image)
-    assert {"eclipse-zenoh", "numpy", "scipy", "mcap", "zstandard", "uvloop", "pymunk"} <= set(image)
-    assert all(image[n] == pins[n] for n in image)
+    assert not {"rerun-sdk", "pyarrow", "matplotlib", "pillow"} & set(in_image)
+    assert {"eclipse-zenoh", "numpy", "scipy", "mcap", "zstandard", "uvloop", "pymunk"} <= set(in_image)
+    assert all(in_image[n] == pins[n] for n in in_image)
 
 
 def test_image_pins_come_from_the_lock(tmp_path):
     lock = tmp_path / "constraints.txt"
     lock.write_text("# a lock\nNumPy==1.0.0\neclipse_zenoh==0.9  # old\n")
-    assert deploy.locked_pins(["numpy==2.4.6", "eclipse-zenoh==1.10.2"], lock) == [
+    assert image.locked_pins(["numpy==2.4.6", "eclipse-zenoh==1.10.2"], lock) == [
         "numpy==1.0.0", "eclipse-zenoh==0.9"]
-    with pytest.raises(deploy.DeployError, match="no pin for scipy.*make lock"):
-        deploy.locked_pins(["scipy==1.17.1"], lock)
+    with pytest.raises(DeployError, match="no pin for scipy.*make lock"):
+        image.locked_pins(["scipy==1.17.1"], lock)
     # the shipped lock names every runtime dependency of the image
-    shipped = Path(deploy.__file__).resolve().parents[2] / "constraints.txt"
-    image = deploy.runtime_requirements(leave_out=deploy.IMAGE_LEAVES_OUT)
-    assert deploy.locked_pins(image, shipped) == image  # and this venv was installed from it
+    shipped = image.CHECKOUT / "constraints.txt"
+    in_image = image.runtime_requirements(leave_out=image.IMAGE_LEAVES_OUT)
+    assert image.locked_pins(in_image, shipped) == in_image  # and this venv was installed from it
 
 
 def test_fault_plan_is_the_launchers(tmp_path):
@@ -321,7 +331,7 @@ def test_fault_plan_is_the_launchers(tmp_path):
         Fault(time_s=1.0, kind="radio_blackout", robots=(3,), duration_s=1.0),
         Fault(time_s=4.0, kind="kill", fraction=0.5),
     ))
-    plan = deploy.fault_plan(sc)
+    plan = containers.fault_plan(sc)
     assert [(p.tick, p.kind) for p in plan] == [(50, "kill"), (100, "freeze"), (150, "restart"), (200, "kill")]
     assert plan[0].robots == (1,) and plan[2].robots == (2,) and plan[2].end_tick == 150 + 50
     freeze = plan[1]
@@ -342,13 +352,13 @@ def test_the_wheel_ships_every_module_and_scenario_and_finds_them_installed(tmp_
     checkout and every scenarios/*.toml, and installed so, with no checkout beside it (the
     docker image), `load("hall")` finds the shipped scenario."""
     src = tmp_path / "src"
-    shutil.copytree(deploy.REPO, src, ignore=deploy.SOURCE_IGNORE, symlinks=True)
+    shutil.copytree(image.CHECKOUT, src, ignore=image.SOURCE_IGNORE, symlinks=True)
     lib = tmp_path / "site-packages"
     out = subprocess.run([sys.executable, "-c", "import setuptools; setuptools.setup()", "-q", "build_py",
                           "-d", str(lib)], cwd=src, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     built = {p.relative_to(lib).as_posix() for p in lib.rglob("*") if p.is_file()}
-    scenarios = sorted(p.name for p in (deploy.REPO / "scenarios").glob("*.toml"))
+    scenarios = sorted(p.name for p in (image.CHECKOUT / "scenarios").glob("*.toml"))
     assert "hall.toml" in scenarios
     assert {f"swarmbed/scenarios/{n}" for n in scenarios} <= built, sorted(built)[:20]
     modules = {p.relative_to(src).as_posix() for top in PACKAGES for p in (src / top).rglob("*.py")}

@@ -7,7 +7,7 @@ kind's schema plus only the `$defs` it reaches, with `$ref`s made local, so the 
 validates offline with nothing but `jsonschema`.
 
 Re-run after changing the kinds or the version:
-    pip install kubernetes-validate && python deploy/schemas/vendor_k8s.py
+    pip install kubernetes-validate && python swarmbed/tools/deploy/data/schemas/vendor_k8s.py
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ def main() -> int:
             _refs(defs[name], need)
         schema = _localise(schema)
         schema["$defs"] = {name: _localise(defs[name]) for name in sorted(closure)}
-        schema["$comment"] = f"Kubernetes {VERSION} {kind}, strict; vendored by deploy/schemas/vendor_k8s.py"
+        schema["$comment"] = f"Kubernetes {VERSION} {kind}, strict; vendored by data/schemas/vendor_k8s.py"
         (out_dir / f"{kind.lower()}.json").write_text(json.dumps(schema, indent=1, sort_keys=True) + "\n")
         print(f"{kind}: {len(closure)} definitions")
     return 0

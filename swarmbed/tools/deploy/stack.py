@@ -28,7 +28,7 @@ The launcher's end of the run (its clock, the control key for `swarmbed fault`) 
 router through a relay container on the attachable overlay that publishes on 127.0.0.1 only
 (a Swarm service can publish only on every interface). Process faults — the scenario's
 `[[faults]]` kill, freeze, restart and the live `swarmbed fault` ones — are carried out by
-`deploy.ContainerFaults`, the compose backend's runner, with the actions of this backend
+`faults.ContainerFaults`, the compose backend's runner, with the actions of this backend
 (`swarm_fault`): `docker kill` / `pause` / `unpause` of the robot's task container when it
 runs on this node; a restart is the container killed and the service given a new task
 (`docker service update --force`); a robot on another node is killed by scaling its service
@@ -50,19 +50,42 @@ import json
 import os
 import socket
 import subprocess
+import threading
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+from swarmbed.core import bus, credentials, wire
 from swarmbed.core.scenario import Scenario, load
 from swarmbed.core.schema import ConfigError
-from swarmbed.tools import deploy
-from swarmbed.tools.deploy import ROUTER_PORT, DeployError, _run, _say
-
-if TYPE_CHECKING:
-    from swarmbed.tools.rundir import RunDir
+from swarmbed.tools import rundir
+from swarmbed.tools.deploy import files
+from swarmbed.tools.deploy.containers import fault_plan
+from swarmbed.tools.deploy.faults import ContainerFaults
+from swarmbed.tools.deploy.host import (
+    DeployError,
+    image_env,
+    image_id,
+    image_tag,
+    run_host,
+    say,
+    version,
+)
+from swarmbed.tools.deploy.image import build_image
+from swarmbed.tools.deploy.layout import (
+    CONTROLLER_PATH_ENV,
+    MOUNTED_CONTROLLERS,
+    ROUTER_PORT,
+    compose_project,
+    controller_folders,
+    controller_path,
+    private_entries,
+    router_name,
+    zones_of,
+)
+from swarmbed.tools.rundir import RunDir
+from swarmbed.tools.summary import write_summary
 
 STACK_VERSION = "3.9"  # the newest compose format Docker 20.10's `docker stack deploy` reads
 CONF = "/etc/swarmbed"  # the scenario (a config) and the secrets' folder for robots
@@ -74,7 +97,7 @@ RECORDER_STOP_S = 30
 
 
 def stack_name(run: str) -> str:
-    return deploy.compose_project(run)
+    return compose_project(run)
 
 
 def service_name(run: str, name: str) -> str:
@@ -99,15 +122,21 @@ def _nodes(nodes: list[str] | None, zones: int) -> list[str]:
 
 
 def stack_spec(scenario: Scenario, rd: RunDir, *, image: str | None = None, zones: int = 1,
-               nodes: list[str] | None = None, user: str | None = None) -> dict:
-    """The stack file of one run, as a dict (what `write_stack` writes as YAML)."""
-    image = image or deploy.image_tag()
+               nodes: list[str] | None = None, user: str | None = None,
+               controller_paths: Iterable[str | Path] = (), image_controller_path: str = "") -> dict:
+    """The stack file of one run, as a dict (what `write_stack` writes as YAML).
+
+    `controller_paths`: folders bind-mounted read-only in the robots' tasks (so they must be
+    at the same path on every node that runs robots), first on their SWARMBED_CONTROLLER_PATH.
+    """
+    image = image or image_tag()
+    mounted = controller_folders(controller_paths, MOUNTED_CONTROLLERS)
     uid, gid = (user or f"{os.getuid()}:{os.getgid()}").split(":")
     nodes = _nodes(nodes, zones)
     run, run_dir = rd.run, str(rd.path.resolve())
     scn = f"{CONF}/scenario.toml"
     labels = {"swarmbed.run": run}
-    private_files, private_dirs = deploy.private_entries(rd.path)
+    private_files, private_dirs = private_entries(rd.path)
 
     def secret(name: str, target: str) -> dict:
         # the container's user alone may read it (Swarm's default is 0444, root's)
@@ -145,7 +174,7 @@ def stack_spec(scenario: Scenario, rd: RunDir, *, image: str | None = None, zone
         return svc
 
     def client(name: str, argv: list[str], user_name: str, zone: int, *, folder: bool) -> dict:
-        connect = f"tcp/{deploy.router_name(zone)}:{ROUTER_PORT}"
+        connect = f"tcp/{router_name(zone)}:{ROUTER_PORT}"
         cmd = argv + ["--scenario", scn, "--run", run, "--connect", connect,
                       "--secret", f"/run/secrets/{user_name}.json"] + (["--out", RUN_MOUNT] if folder else [])
         if not folder:
@@ -163,8 +192,8 @@ def stack_spec(scenario: Scenario, rd: RunDir, *, image: str | None = None, zone
         cmd = ["router", "--scenario", scn, "--run", run, "--credentials", f"{ROUTER_STATE}/credentials.json",
                "--listen", f"tcp/0.0.0.0:{ROUTER_PORT}", "--index", str(z)]
         for other in range(z):  # the mesh as in compose: zone z reaches zone 0 in one hop
-            cmd += ["--connect", f"tcp/{deploy.router_name(other)}:{ROUTER_PORT}"]
-        svc = service(deploy.router_name(z), cmd, z, tmpfs=["/tmp", ROUTER_STATE],
+            cmd += ["--connect", f"tcp/{router_name(other)}:{ROUTER_PORT}"]
+        svc = service(router_name(z), cmd, z, tmpfs=["/tmp", ROUTER_STATE],
                       secrets=[secret("credentials", f"{ROUTER_STATE}/credentials.json")],
                       labels={"swarmbed.zone": str(z)})
         svc["healthcheck"] = {
@@ -172,21 +201,26 @@ def stack_spec(scenario: Scenario, rd: RunDir, *, image: str | None = None, zone
             # a Python start-up takes seconds on a loaded host: 2 s timed out here
             "interval": "1s", "timeout": "10s", "retries": 60,
         }
-        services[deploy.router_name(z)] = svc
+        services[router_name(z)] = svc
     services["recorder"] = client("recorder", ["record"], "recorder", 0, folder=True)
     services["radio"] = client("radio", ["radio"], "radio", 0, folder=True)
-    for z, ids in enumerate(deploy.zones_of(scenario.robot_ids, zones)):
+    for z, ids in enumerate(zones_of(scenario.robot_ids, zones)):
         for k in ids:
             svc = client("robot", ["agent", "--id", str(k)], f"robot-{k}", z, folder=False)
             svc["labels"].update({"swarmbed.robot": str(k), "swarmbed.zone": str(z)})
             svc["stop_grace_period"] = f"{ROBOT_STOP_S}s"
+            if mounted:
+                svc["volumes"] += [{"type": "bind", "source": str(h), "target": t, "read_only": True}
+                                   for h, t in mounted]
+                svc["environment"][CONTROLLER_PATH_ENV] = controller_path((t for _h, t in mounted),
+                                                                          image_controller_path)
             services[f"robot-{k}"] = svc
     services["world"] = client("world", ["world"], "world", 0, folder=True)
     users = ["world", "radio", "recorder"] + [f"robot-{k}" for k in scenario.robot_ids]
     return {
         "version": STACK_VERSION,
         "x-swarmbed": {"run": run, "run_dir": run_dir, "stack": stack_name(run), "scenario": scenario.name,
-                       "zones": zones, "nodes": nodes, "image": image, "version": deploy.version()},
+                       "zones": zones, "nodes": nodes, "image": image, "version": version()},
         "services": services,
         # internal: no way out of the overlay; attachable: the launcher's relay joins it
         "networks": {"swarm": {"driver": "overlay", "attachable": True, "internal": True, "labels": labels}},
@@ -197,21 +231,25 @@ def stack_spec(scenario: Scenario, rd: RunDir, *, image: str | None = None, zone
 
 
 def write_stack(scenario: Scenario, out_dir: str | Path, *, run_name: str | None = None, image: str | None = None,
-                zones: int = 1, nodes: list[str] | None = None) -> tuple[RunDir, Path]:
+                zones: int = 1, nodes: list[str] | None = None,
+                controller_paths: Iterable[str | Path] = ()) -> tuple[RunDir, Path]:
     """Prepare the run folder OUT and write OUT/stack.yaml."""
-    from swarmbed.tools import rundir
-
     nodes = _nodes(nodes, zones)  # before the run folder is written
-    deploy.zones_of(scenario.robot_ids, zones)
+    zones_of(scenario.robot_ids, zones)
+    controller_paths = list(controller_paths)
+    controller_folders(controller_paths, MOUNTED_CONTROLLERS)
+    image = image or image_tag()
     rd = rundir.prepare(scenario, out_dir, run_name)
-    spec = stack_spec(scenario, rd, image=image, zones=zones, nodes=nodes)
+    baked = image_env(image, CONTROLLER_PATH_ENV) if controller_paths else ""
+    spec = stack_spec(scenario, rd, image=image, zones=zones, nodes=nodes,
+                      controller_paths=controller_paths, image_controller_path=baked)
     path = rd.path / "stack.yaml"
     name = stack_name(rd.run)
-    header = (f"# swarmbed {deploy.version()}: run {rd.run} of scenario {scenario.name!r}, "
+    header = (f"# swarmbed {version()}: run {rd.run} of scenario {scenario.name!r}, "
               f"{len(scenario.robot_ids)} robots in {zones} zone(s).\n"
               f"# docker stack deploy --resolve-image never -c {path} {name}   (then: docker stack rm {name})\n"
               f"# or, carried to its end and cleaned up: swarmbed deploy stack --up {path}\n")
-    path.write_text(header + deploy._dump([spec]))
+    path.write_text(header + files.dump_yaml([spec]))
     rundir.update_meta(rd, backend="swarm", stack_file=str(path.resolve()), stack=name)
     return rd, path
 
@@ -225,7 +263,7 @@ def _docker(*argv: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
 
 def swarm_state() -> tuple[str, bool]:
     """(LocalNodeState: inactive / active / pending / error / locked, whether this node is a manager)."""
-    out = _run(["docker", "info", "--format", "{{.Swarm.LocalNodeState}} {{.Swarm.ControlAvailable}}"],
+    out = run_host(["docker", "info", "--format", "{{.Swarm.LocalNodeState}} {{.Swarm.ControlAvailable}}"],
                what="docker info", fix="is the Docker engine running? (docker info)")
     state, manager = (out.stdout.split() + ["", ""])[:2]
     return state, manager == "true"
@@ -262,9 +300,9 @@ def swarm_for_run() -> Iterator[bool]:
         return
     had_gwbridge = bool(_networks_named("docker_gwbridge"))
     addr = f"127.0.0.1:{_free_port()}"
-    _run(["docker", "swarm", "init", "--advertise-addr", addr, "--listen-addr", addr],
+    run_host(["docker", "swarm", "init", "--advertise-addr", addr, "--listen-addr", addr],
          what="docker swarm init", fix="docker info must answer; `docker swarm leave --force` undoes a half-made one")
-    _say(f"made a one-node swarm on {addr} for this run (left again at its end)")
+    say(f"made a one-node swarm on {addr} for this run (left again at its end)")
     try:
         yield True
     finally:
@@ -272,7 +310,7 @@ def swarm_for_run() -> Iterator[bool]:
         if not had_gwbridge:
             for net in _networks_named("docker_gwbridge"):
                 _docker("network", "rm", net)
-        _say("left the swarm made for this run")
+        say("left the swarm made for this run")
 
 
 # -- the stack's tasks -------------------------------------------------------------------
@@ -355,7 +393,7 @@ def wait_tasks(stack: str, services: Iterable[str], states: tuple[str, ...], tim
 
 
 def scale(stack: str, replicas: dict[str, int]) -> None:
-    _run(["docker", "service", "scale", "--detach",
+    run_host(["docker", "service", "scale", "--detach",
           *(f"{stack}_{s}={n}" for s, n in replicas.items())], what="docker service scale")
 
 
@@ -380,14 +418,14 @@ def kill_task(run: str, robot_id: int) -> str:
     service scaled to 0 (`service:<name>`: Swarm stops it, with SIGTERM)."""
     paused = _robot_containers(run, robot_id, "paused")
     if paused:  # the engine does not kill a paused container
-        _run(["docker", "unpause", *paused], what=f"docker unpause robot {robot_id}")
+        run_host(["docker", "unpause", *paused], what=f"docker unpause robot {robot_id}")
     here = _robot_containers(run, robot_id, "running")
     if here:
-        _run(["docker", "kill", here[0]], what=f"docker kill robot {robot_id}")
+        run_host(["docker", "kill", here[0]], what=f"docker kill robot {robot_id}")
         return here[0]
     if _elsewhere(run, robot_id):
         svc = service_name(run, f"robot-{robot_id}")
-        _run(["docker", "service", "scale", "--detach", f"{svc}=0"], what=f"scale robot {robot_id} to 0")
+        run_host(["docker", "service", "scale", "--detach", f"{svc}=0"], what=f"scale robot {robot_id} to 0")
         return f"service:{svc}"
     raise DeployError(f"run {run} has no running task for robot {robot_id} (docker stack ps {stack_name(run)})")
 
@@ -398,7 +436,7 @@ def pause_task(run: str, robot_id: int) -> str:
         where = "runs on another node" if _elsewhere(run, robot_id) else "is not running"
         raise DeployError(f"robot {robot_id}'s task {where}: `docker pause` acts on this node's containers only "
                           "(kill and restart work on any node)")
-    _run(["docker", "pause", here[0]], what=f"docker pause robot {robot_id}")
+    run_host(["docker", "pause", here[0]], what=f"docker pause robot {robot_id}")
     return here[0]
 
 
@@ -406,7 +444,7 @@ def unpause_task(run: str, robot_id: int) -> str:
     here = _robot_containers(run, robot_id, "paused")
     if not here:
         raise DeployError(f"robot {robot_id} has no paused container on this node")
-    _run(["docker", "unpause", here[0]], what=f"docker unpause robot {robot_id}")
+    run_host(["docker", "unpause", here[0]], what=f"docker unpause robot {robot_id}")
     return here[0]
 
 
@@ -417,9 +455,9 @@ def respawn_task(run: str, robot_id: int) -> str:
     svc = service_name(run, f"robot-{robot_id}")
     out = _docker("service", "inspect", "--format", "{{.Spec.Mode.Replicated.Replicas}}", svc)
     if out.stdout.strip() == "0":  # killed on another node by scaling down
-        _run(["docker", "service", "scale", "--detach", f"{svc}=1"], what=f"scale robot {robot_id} to 1")
+        run_host(["docker", "service", "scale", "--detach", f"{svc}=1"], what=f"scale robot {robot_id} to 1")
     else:  # its one task failed (restart condition none): --force replaces it
-        _run(["docker", "service", "update", "--force", "--detach", svc], what=f"docker service update robot {robot_id}")
+        run_host(["docker", "service", "update", "--force", "--detach", svc], what=f"docker service update robot {robot_id}")
     return svc
 
 
@@ -433,8 +471,8 @@ def restart_task(run: str, robot_id: int) -> str:
 
 
 def swarm_fault(run: str, kind: str, robots: Iterable[int]) -> list[str]:
-    """A process fault on a stack's robots: `deploy.docker_fault`'s contract, for
-    `deploy.ContainerFaults` (the one runner of container faults)."""
+    """A process fault on a stack's robots: `containers.docker_fault`'s contract, for
+    `faults.ContainerFaults` (the one runner of container faults)."""
     act = {"kill": kill_task, "freeze": pause_task, "thaw": unpause_task, "restart": restart_task,
            "respawn": respawn_task}
     if kind not in act:
@@ -491,23 +529,23 @@ def start_relay(run: str, image: str, user: str | None = None, timeout_s: float 
     resolves)."""
     stack = stack_name(run)
     edge = f"{stack}-edge"
-    _run(["docker", "network", "create", "--driver", "bridge", "--label", f"swarmbed.run={run}", edge],
+    run_host(["docker", "network", "create", "--driver", "bridge", "--label", f"swarmbed.run={run}", edge],
          what="docker network create (the relay's)")
     user = user or f"{os.getuid()}:{os.getgid()}"
-    cid = _run(["docker", "create", "--label", f"swarmbed.run={run}", "--label", "swarmbed.service=relay",
+    cid = run_host(["docker", "create", "--label", f"swarmbed.run={run}", "--label", "swarmbed.service=relay",
                 "--name", f"{stack}-relay", "--network", edge, "-p", f"127.0.0.1::{ROUTER_PORT}",
                 "--user", user, "--read-only", "--cap-drop", "ALL", "--security-opt", "no-new-privileges:true",
                 "--init", "--entrypoint", "python3", image, "-c", RELAY_PY, f"router:{ROUTER_PORT}", str(ROUTER_PORT)],
                what="docker create (the relay)").stdout.strip()
-    _run(["docker", "network", "connect", f"{stack}_swarm", cid], what="docker network connect (the relay)")
-    _run(["docker", "start", cid], what="docker start (the relay)")
+    run_host(["docker", "network", "connect", f"{stack}_swarm", cid], what="docker network connect (the relay)")
+    run_host(["docker", "start", cid], what="docker start (the relay)")
     deadline = time.monotonic() + timeout_s
     # docker publishes the port at once (its proxy accepts, then drops, until the relay listens)
     while "READY" not in _docker("logs", cid).stdout:
         if time.monotonic() > deadline or _docker("inspect", "-f", "{{.State.Running}}", cid).stdout.strip() != "true":
             raise DeployError(f"the relay to the router did not get ready in {timeout_s:.0f} s: docker logs {cid[:12]}")
         time.sleep(0.2)  # polling the container's log for its READY line
-    port = _run(["docker", "port", cid, f"{ROUTER_PORT}/tcp"], what="docker port (the relay)").stdout
+    port = run_host(["docker", "port", cid, f"{ROUTER_PORT}/tcp"], what="docker port (the relay)").stdout
     line = next((ln for ln in port.splitlines() if ln.startswith("127.0.0.1:")), "")
     if not line:
         raise DeployError(f"the relay published no loopback port: {port.strip()!r}")
@@ -530,10 +568,6 @@ class _Alive:
     """Liveliness tokens seen through the relay: when the recorder, the radio and every agent are up."""
 
     def __init__(self, rd: RunDir, endpoint: str):
-        import threading
-
-        from swarmbed.core import bus, credentials, wire
-
         self.cond = threading.Condition()
         self.alive: set[str] = set()
         self.session = bus.open_session([endpoint], credentials.load_secret(rd.secret("control")), timeout_s=60)
@@ -559,22 +593,20 @@ class _Alive:
 def execute_stack(stack_file: str | Path, run_dir: str | Path | None = None, timeout_s: float = 600.0,
                   start_timeout_s: float = 300.0) -> StackOutcome:
     """Deploy a stack file written by `write_stack`, carry the run to its end, take it all down."""
-    from swarmbed.tools import rundir
-
     stack_file = Path(stack_file)
-    spec = deploy._yaml().safe_load(stack_file.read_text())
+    spec = files.load_yaml(stack_file.read_text())
     meta = spec.get("x-swarmbed") or {}
     if "run" not in meta:
         raise DeployError(f"{stack_file}: no x-swarmbed section; write it with `swarmbed deploy stack`")
     if meta["nodes"][0] != this_host():
         raise DeployError(f"{stack_file}: the run folder is bound on {meta['nodes'][0]}, zone 0's host, and this is "
                           f"{this_host()}: run `swarmbed deploy stack --up` there")
-    if deploy._image_id(meta["image"]) is None:
+    if image_id(meta["image"]) is None:
         raise DeployError(f"no image {meta['image']} on this node: swarmbed deploy image (and on each other node: "
                           f"docker save {meta['image']} | ssh NODE docker load)")
     rd = rundir.open_run(Path(run_dir or meta["run_dir"]))
     run, stack = meta["run"], meta["stack"]
-    plan = deploy.fault_plan(load(rd.scenario))
+    plan = fault_plan(load(rd.scenario))
     robots = [s for s in spec["services"] if s.startswith("robot-")]
     routers = [s for s in spec["services"] if s.startswith("router")]
     phases: dict[str, float] = {}
@@ -588,15 +620,15 @@ def execute_stack(stack_file: str | Path, run_dir: str | Path | None = None, tim
             # (a client that finds a router still starting is refused, not kept waiting), the
             # recorder, the radio and the agents, the world last; all but the routers at 0 replicas now
             later = [s for s in spec["services"] if s not in routers]
-            override = deploy._dump([{"version": STACK_VERSION,
+            override = files.dump_yaml([{"version": STACK_VERSION,
                                       "services": {s: {"deploy": {"replicas": 0}} for s in later}}])
-            out = _run(["docker", "stack", "deploy", "--resolve-image", "never", "-c", str(stack_file), "-c", "-", stack],
+            out = run_host(["docker", "stack", "deploy", "--resolve-image", "never", "-c", str(stack_file), "-c", "-", stack],
                        what="docker stack deploy", input=override, timeout=300,
                        fix="docker stack ps --no-trunc " + stack)
             # what the engine would not take from the file (`Ignoring unsupported options: ...`)
             ignored = [ln.strip() for ln in (out.stdout + out.stderr).splitlines() if "gnoring" in ln]
             for line in ignored:
-                _say(f"docker stack deploy: {line}")
+                say(f"docker stack deploy: {line}")
             rundir.update_meta(rd, stack_deploy_ignored=ignored)
             phases["deploy"] = time.monotonic() - t
             wait_tasks(stack, routers, ("running",), start_timeout_s, "the routers")  # running: healthy
@@ -614,7 +646,7 @@ def execute_stack(stack_file: str | Path, run_dir: str | Path | None = None, tim
             alive.wait({"radio", *(f"robot/{s.removeprefix('robot-')}" for s in robots)}, start_timeout_s,
                        "the radio and the agents")
             phases["agents"] = time.monotonic() - t  # N agents started: scaled up to every token seen
-            driver = deploy.ContainerFaults(rd, plan, endpoint, act=swarm_fault)
+            driver = ContainerFaults(rd, plan, endpoint, act=swarm_fault)
             alive.close()
             t = time.monotonic()
             scale(stack, {"world": 1})
@@ -624,10 +656,10 @@ def execute_stack(stack_file: str | Path, run_dir: str | Path | None = None, tim
                 if world is not None and world.state in TERMINAL:
                     code = world.exit_code if world.exit_code is not None else 1
                     if world.state == "rejected":
-                        _say(f"the world's task was rejected: {world.error}")
+                        say(f"the world's task was rejected: {world.error}")
                     break
                 if time.monotonic() > deadline:
-                    _say(f"the world server did not finish in {timeout_s:.0f} s: stopping the run")
+                    say(f"the world server did not finish in {timeout_s:.0f} s: stopping the run")
                     break
                 time.sleep(0.5)  # polling the engine for the task's state
             phases["run"] = time.monotonic() - t
@@ -646,7 +678,7 @@ def execute_stack(stack_file: str | Path, run_dir: str | Path | None = None, tim
             remove_stack(run)
             phases["remove"] = time.monotonic() - t
     phases["total"] = time.monotonic() - t0
-    _say(f"stack run {run}: " + ", ".join(f"{k} {v:.1f} s" for k, v in phases.items()))
+    say(f"stack run {run}: " + ", ".join(f"{k} {v:.1f} s" for k, v in phases.items()))
     rundir.update_meta(rd, stack_phases_s={k: round(v, 2) for k, v in phases.items()}, swarm_made=made)
     return StackOutcome(code, done, exit_codes, phases, made)
 
@@ -719,23 +751,26 @@ def remove_stack(run: str, timeout_s: float = 120.0) -> dict[str, list[str]]:
             _docker(kind, "rm", *left[kind])
     left = leftovers(run)
     if left:
-        _say(f"left behind by run {run}: {left}")
+        say(f"left behind by run {run}: {left}")
     return left
 
 
 def run_scenario_swarm(scenario: Scenario, out_dir: str | Path, *, timeout_s: float | None = None, zones: int = 1,
-                       nodes: list[str] | None = None, image: str | None = None, build: bool = True) -> int:
-    """`swarmbed run --backend swarm` (and `deploy stack --up`): write the stack, run it, write summary.json."""
+                       nodes: list[str] | None = None, image: str | None = None, build: bool = True,
+                       controller_paths: Iterable[str | Path] = ()) -> int:
+    """`swarmbed run --backend swarm` (and `deploy stack --up`): write the stack, run it, write summary.json.
+
+    `controller_paths`: controller folders mounted in the robots' tasks (`--controller-path DIR`).
+    """
     t0 = time.monotonic()
     if build:  # the tasks must run the code this host runs; warm, seconds
-        image, _ = deploy.build_image(tag=image)
-    rd, stack_file = write_stack(scenario, out_dir, zones=zones, nodes=nodes, image=image)
+        image, _ = build_image(tag=image)
+    rd, stack_file = write_stack(scenario, out_dir, zones=zones, nodes=nodes, image=image,
+                                 controller_paths=controller_paths)
     return finish(scenario, rd, stack_file, t0, timeout_s)
 
 
 def finish(scenario: Scenario, rd: RunDir, stack_file: Path, t0: float, timeout_s: float | None = None) -> int:
-    from swarmbed.tools.summary import write_summary
-
     timeout_s = timeout_s or 120.0 + 10.0 * scenario.duration_s
     outcome = execute_stack(stack_file, rd.path, timeout_s)
     restarts: dict[str, int] = {}  # new processes per robot, as the launcher counts them
@@ -753,45 +788,3 @@ def finish(scenario: Scenario, rd: RunDir, stack_file: Path, t0: float, timeout_
     print(f"{scenario.name}: {'success' if summary.get('success') else 'no success'}, digest {digest}; "
           f"run folder {rd.path}")
     return 0 if outcome.code == 0 else 1
-
-
-# -- the command line (a step of `swarmbed deploy`) -----------------------------------------
-
-
-def add_arguments(sub, scenario_args) -> None:
-    st = sub.add_parser("stack", help="write a stack file for Docker Swarm mode (--up: run it to its end)",
-                        description="SCENARIO → OUT/stack.yaml (and the run folder OUT); with --up, also deploy "
-                                    "it and carry the run to its end. `--up OUT/stack.yaml` runs a file written before.")
-    scenario_args(st)  # SCENARIO: with --up, a stack file written before (DIR/stack.yaml) too
-    st.add_argument("-o", "--output", default=None, help="the run folder, which gets stack.yaml (default runs/<scenario>-swarm)")
-    st.add_argument("--nodes", default=None, metavar="HOST,...",
-                    help="the swarm node (host name) of each zone; zone 0's also runs world, radio and recorder "
-                         "(default: this machine for every zone)")
-    st.add_argument("--up", action="store_true",
-                    help="deploy it, follow the run to its end, collect the run folder, remove the stack "
-                         "(a swarm is made for it if none is there, and left again)")
-    st.add_argument("--timeout", type=float, default=None, metavar="SECONDS", help="for the run (--up)")
-
-
-def run_cli(args) -> int:
-    t0 = time.monotonic()
-    if args.scenario and args.scenario.endswith((".yaml", ".yml")) and Path(args.scenario).is_file():
-        if not args.up:
-            raise DeployError(f"{args.scenario} is a stack file: add --up to run it")
-        from swarmbed.tools import rundir
-
-        spec = deploy._yaml().safe_load(Path(args.scenario).read_text())
-        rd = rundir.open_run(spec["x-swarmbed"]["run_dir"])
-        return finish(load(rd.scenario), rd, Path(args.scenario), t0, args.timeout)
-    if not args.scenario:
-        raise DeployError("name a scenario (or, with --up, a stack file)")
-    sc = deploy._scenario(args)
-    out = Path(args.output) if args.output else Path("runs") / f"{sc.name}-swarm"
-    nodes = args.nodes.split(",") if args.nodes else None
-    rd, path = write_stack(sc, out, run_name=args.run_name, image=args.image, zones=args.zones, nodes=nodes)
-    print(f"{path}: run {rd.run}, {len(sc.robot_ids)} robots, {args.zones} zone(s); run folder {rd.path}")
-    if not args.up:
-        print(f"  docker stack deploy --resolve-image never -c {path} {stack_name(rd.run)}"
-              f"   # or: swarmbed deploy stack --up {path}")
-        return 0
-    return finish(sc, rd, path, t0, args.timeout)
