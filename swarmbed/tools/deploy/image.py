@@ -200,16 +200,17 @@ def _drop_replaced(image_id: str) -> None:
 IMAGE_LEAVES_OUT = ("rerun-sdk", "matplotlib")
 
 
-def runtime_requirements(dist: str = "swarmbed", leave_out: Iterable[str] = ()) -> list[str]:
-    """`name==version` for every runtime dependency of `dist`, as installed in this venv,
-    but for `leave_out` and what only they need.
+def runtime_requirements(dist: str = "swarmbed", leave_out: Iterable[str] = (),
+                         extras: Iterable[str] = ()) -> list[str]:
+    """`name==version` for every runtime dependency of `dist` (and of its `extras`), as
+    installed in this venv, but for `leave_out` and what only they need.
 
     The image gets exactly what the tests ran against, not whatever the index serves today.
     """
     skip = {canonicalize_name(n) for n in leave_out}
     pins: dict[str, str] = {}
     todo: list[tuple[Requirement, frozenset[str]]] = [
-        (Requirement(r), frozenset({""})) for r in metadata.requires(dist) or []
+        (Requirement(r), frozenset({"", *extras})) for r in metadata.requires(dist) or []
         if canonicalize_name(Requirement(r).name) not in skip
     ]
     while todo:
@@ -248,7 +249,7 @@ def locked_pins(pins: list[str], lock: Path) -> list[str]:
     return out
 
 
-def _wheel_matches(path: Path, pin: str) -> bool:
+def wheel_matches(path: Path, pin: str) -> bool:
     name, want = pin.split("==")
     try:
         wname, wver, _build, _tags = parse_wheel_filename(path.name)
@@ -261,7 +262,7 @@ def ensure_wheels(pins: list[str], wheel_dir: Path) -> list[Path]:
     """A wheel for every pin in `wheel_dir`, fetched from the index only for the missing ones."""
     wheel_dir.mkdir(parents=True, exist_ok=True)
     have = list(wheel_dir.glob("*.whl"))
-    missing = [p for p in pins if not any(_wheel_matches(w, p) for w in have)]
+    missing = [p for p in pins if not any(wheel_matches(w, p) for w in have)]
     if missing:
         say(f"fetching {len(missing)} wheels into {wheel_dir} (once)")
         # --no-deps: the pins are already the whole closure; pip wheel builds any sdist-only pin
@@ -270,7 +271,7 @@ def ensure_wheels(pins: list[str], wheel_dir: Path) -> list[Path]:
         have = list(wheel_dir.glob("*.whl"))
     chosen = []
     for p in pins:
-        match = [w for w in have if _wheel_matches(w, p)]
+        match = [w for w in have if wheel_matches(w, p)]
         if not match:
             raise DeployError(f"no wheel for {p} in {wheel_dir} after pip wheel")
         chosen.append(sorted(match)[-1])
