@@ -17,6 +17,7 @@ import yaml
 
 from swarmbed.cli import main
 from swarmbed.core.scenario import load
+from swarmbed.core.schema import ConfigError
 from swarmbed.tools import rundir
 from swarmbed.tools.deploy import (
     compose,
@@ -373,3 +374,70 @@ def test_the_wheel_ships_every_module_and_scenario_and_finds_them_installed(tmp_
     assert Path(where).is_relative_to(lib)  # the installed copy, not the checkout's
     assert Path(folder) == lib / "swarmbed" / "scenarios"
     assert loaded.startswith("hall ")
+
+
+def _controllers(tmp_path, name="my_controllers"):
+    folder = tmp_path / name
+    folder.mkdir(parents=True)
+    (folder / "tiny.py").write_text("NAME = 'tiny'\n")
+    return folder
+
+
+def test_a_controller_folder_is_mounted_read_only_in_the_robots_alone(corridor, tmp_path):
+    ctl = _controllers(tmp_path)
+    target = f"/mnt/swarmbed/controllers/{ctl.name}"
+    rd, spec = _compose(corridor, tmp_path, controller_paths=[ctl],
+                        image_controller_path="/opt/swarmbed/controllers/baked")
+    assert validate.validate_compose(spec) == []
+    for name, svc in spec["services"].items():
+        mounts = [v for v in svc.get("volumes", []) if v.startswith(f"{ctl}:")]
+        if name.startswith("robot-"):
+            assert mounts == [f"{ctl}:{target}:ro"], name
+            # the mounted folder first, then what the image bakes in (`deploy image --with`)
+            assert svc["environment"]["SWARMBED_CONTROLLER_PATH"] == f"{target}:/opt/swarmbed/controllers/baked"
+        else:
+            assert not mounts and "SWARMBED_CONTROLLER_PATH" not in svc["environment"], name
+    # a robot still sees nothing of the run folder but the scenario and its own secret
+    assert visible_files(spec, "robot-1", rd.path) == {"scenario.toml", "secrets/robot-1.json"}
+    _rd, plain = _compose(corridor, tmp_path / "plain")
+    assert "SWARMBED_CONTROLLER_PATH" not in plain["services"]["robot-1"]["environment"]
+
+
+def test_controller_folders_that_cannot_be_mounted_are_refused(corridor, tmp_path):
+    with pytest.raises(ConfigError, match="not a folder"):
+        layout.controller_folders([tmp_path / "missing"], "/x")
+    a, b = _controllers(tmp_path / "a", "ctl"), _controllers(tmp_path / "b", "ctl")
+    with pytest.raises(ConfigError, match="two named 'ctl'"):
+        layout.controller_folders([a, b], "/x")
+    out = tmp_path / "run"
+    assert main(["deploy", "compose", "minimal", "--out", str(out), "--controller-path", str(tmp_path / "nope")]) == 2
+    assert not out.exists()  # refused before the run folder is written
+
+
+def test_deploy_compose_controller_path_from_the_command_line(tmp_path):
+    ctl = _controllers(tmp_path)
+    out = tmp_path / "run"
+    assert main(["deploy", "compose", "minimal", "--robots", "2", "--out", str(out), "--image", "swarmbed:none-such",
+                 "--controller-path", str(ctl)]) == 0
+    spec = yaml.safe_load((out / "compose.yaml").read_text())
+    robot = spec["services"]["robot-1"]
+    assert f"{ctl.resolve()}:/mnt/swarmbed/controllers/my_controllers:ro" in robot["volumes"]
+    # no such image: nothing baked to keep
+    assert robot["environment"]["SWARMBED_CONTROLLER_PATH"] == "/mnt/swarmbed/controllers/my_controllers"
+
+
+def test_a_stack_mounts_the_controller_folder_in_its_robot_tasks(tmp_path):
+    from swarmbed.tools.deploy import stack
+
+    ctl = _controllers(tmp_path)
+    sc = load("minimal").with_robot_count(3)
+    rd = rundir.prepare(sc, tmp_path / "run", "s1")
+    spec = stack.stack_spec(sc, rd, image="swarmbed:test", nodes=["h0"], controller_paths=[ctl])
+    bind = {"type": "bind", "source": str(ctl.resolve()), "target": "/mnt/swarmbed/controllers/my_controllers",
+            "read_only": True}
+    for name, svc in spec["services"].items():
+        if name.startswith("robot-"):
+            assert bind in svc["volumes"], name
+            assert svc["environment"]["SWARMBED_CONTROLLER_PATH"] == "/mnt/swarmbed/controllers/my_controllers"
+        else:
+            assert bind not in svc["volumes"] and "SWARMBED_CONTROLLER_PATH" not in svc["environment"], name
