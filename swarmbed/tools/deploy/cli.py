@@ -1,7 +1,8 @@
 """`swarmbed deploy`: the same run in containers — one image, a compose file, a Swarm stack, cluster manifests.
 
-The command line of the steps (image, compose, up, manifests, stack); each step imports
-its module when it runs, so `deploy compose` needs no jsonschema.
+The command line of the steps (image, compose, up, manifests, stack). The manifests'
+module (jsonschema) and the stack's (Zenoh) are imported by their step alone, so
+`deploy compose` needs no jsonschema and `deploy manifests` starts no Zenoh.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from pathlib import Path
 
 from swarmbed.core.scenario import Scenario, load
 from swarmbed.core.schema import ConfigError
+from swarmbed.tools import rundir
+from swarmbed.tools.deploy import compose, files, image
 from swarmbed.tools.deploy.host import DeployError, cache_root, image_tag
 from swarmbed.tools.deploy.image import DEFAULT_BASE
 
@@ -114,8 +117,6 @@ def run(args) -> int:
 
 
 def _image(args) -> int:
-    from swarmbed.tools.deploy import image
-
     cache = Path(args.cache) if args.cache else cache_root()
     source = Path(args.source).resolve() if args.source else None
     if args.context_only:
@@ -130,8 +131,6 @@ def _image(args) -> int:
 
 
 def _compose(args) -> int:
-    from swarmbed.tools.deploy import compose
-
     sc = _scenario(args)
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-docker"
     rd, path = compose.write_compose(sc, out, args.output, run_name=args.run_name, image=args.image, zones=args.zones,
@@ -146,8 +145,6 @@ def _up(args) -> int:
     if not Path(args.compose_file).is_file():
         raise FileNotFoundError(f"{args.compose_file}: no such compose file (write one with "
                                 "`swarmbed deploy compose SCENARIO --out DIR`: DIR/compose.yaml)")
-    from swarmbed.tools.deploy import compose
-
     code = compose.run_compose(args.compose_file, None, args.timeout)
     print(f"world server exited {code}")
     return code
@@ -164,8 +161,7 @@ def _manifests(args) -> int:
 
 
 def _stack(args) -> int:
-    from swarmbed.tools import rundir
-    from swarmbed.tools.deploy import files, stack
+    from swarmbed.tools.deploy import stack
 
     t0 = time.monotonic()
     if args.scenario and args.scenario.endswith((".yaml", ".yml")) and Path(args.scenario).is_file():
