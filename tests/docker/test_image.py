@@ -121,7 +121,7 @@ def test_shipped_scenarios_load_by_name_in_the_image(image):
     """`swarmbed run hall` in a container: the image's wheel carries scenarios/*.toml, and
     the loader finds them there, with no source checkout in the image."""
     names = sorted(p.stem for p in (deploy_image.CHECKOUT / "scenarios").glob("*.toml"))
-    probe = ("import sys; from swarmbed import scenario as s; print(s.SCENARIO_DIR); "
+    probe = ("import sys; from swarmbed.core import scenario as s; print(s.SCENARIO_DIR); "
              "print(' '.join(s.resolve_path(n).stem for n in sys.argv[1:] if s.load(n).robot_ids))")
     out = subprocess.run(["docker", "run", "--rm", "--read-only", "--user", "12345:12345", "--entrypoint", "python3",
                           image, "-c", probe, *names], capture_output=True, text=True, timeout=60)
