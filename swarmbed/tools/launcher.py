@@ -792,7 +792,7 @@ def _run(args, view_url: str | None = None) -> int:
     out, runs = plan_runs(args)
     clear_earlier_runs(out, [p for p, _ in runs])
     if args.backend == "docker":
-        from swarmbed.tools import deploy
+        from swarmbed.tools.deploy import compose
 
         if any(sc.pack > 1 for _, sc in runs):
             raise ConfigError("--backend docker runs one container per robot: packing (pack > 1) is for local runs")
@@ -801,12 +801,13 @@ def _run(args, view_url: str | None = None) -> int:
             runs = [(p, sc.replace(agent=replace(sc.agent, telemetry_with_cmd=False))) for p, sc in runs]
         rc = 0
         for path, sc in runs:
-            rc = max(rc, deploy.run_scenario_docker(sc, path, view=bool(args.view), view_url=view_url))
+            rc = max(rc, compose.run_scenario_docker(sc, path, view=bool(args.view), view_url=view_url,
+                                                     controller_paths=args.controller_path))
         return rc
     if args.backend == "swarm":  # a stack on Docker Swarm mode (one zone; `deploy stack --zones` for more)
-        from swarmbed.tools import stack
+        from swarmbed.tools.deploy import stack
 
-        return max(stack.run_scenario_swarm(sc, path) for path, sc in runs)
+        return max(stack.run_scenario_swarm(sc, path, controller_paths=args.controller_path) for path, sc in runs)
 
     def on_interrupt(_signum, _frame):
         # Ctrl-C, or SIGTERM (which stops the run as Ctrl-C does: interrupted, exit 130); a
@@ -823,7 +824,7 @@ def _run(args, view_url: str | None = None) -> int:
             print(f"[{i + 1}/{len(runs)}] {sc.name} seed {sc.seed}, {len(sc.robot_ids)} robots → {path}", file=sys.stderr)
         lr = LocalRun(sc, path, listen=args.listen, progress=not args.quiet and sys.stderr.isatty(),
                       view=bool(args.view), view_url=view_url,
-                      controller_path=controller_path(getattr(args, "controller_path", [])))
+                      controller_path=controller_path(args.controller_path))
         summary = lr.execute()
         line = _one_line(summary)
         print(line, file=sys.stderr if len(runs) > 1 else sys.stdout)
