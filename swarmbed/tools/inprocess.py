@@ -1,8 +1,8 @@
 """The in-process baseline: the same pure core as a distributed run, stepped in one process.
 
-`Lockstep(scenario)` builds the `World` (world_server/world.py), one controller per robot
+`Lockstep(scenario)` builds the `World` (swarmbed/world/world.py), one controller per robot
 (each robot's `[agent] controller`, loaded and checked by agent/runner.py as an agent
-process does; `controller=` overrides it for every robot) and the radio `Channel` (radio_emulator/channel.py); its `step()` steps
+process does; `controller=` overrides it for every robot) and the radio `Channel` (swarmbed/radio/channel.py); its `step()` steps
 them one tick with no messaging at all, in exactly the data flow of a lockstep run:
 
   tick n:

@@ -343,7 +343,6 @@ def test_fault_plan_is_the_launchers(tmp_path):
     assert LocalRun(sc, tmp_path / "local", listen="tcp/127.0.0.1:1").plan == plan
 
 
-PACKAGES = ("swarmbed", "agent", "world_server", "radio_emulator")
 
 
 def test_the_wheel_ships_every_module_and_scenario_and_finds_them_installed(tmp_path):
@@ -361,8 +360,9 @@ def test_the_wheel_ships_every_module_and_scenario_and_finds_them_installed(tmp_
     scenarios = sorted(p.name for p in (image.CHECKOUT / "scenarios").glob("*.toml"))
     assert "hall.toml" in scenarios
     assert {f"swarmbed/scenarios/{n}" for n in scenarios} <= built, sorted(built)[:20]
-    modules = {p.relative_to(src).as_posix() for top in PACKAGES for p in (src / top).rglob("*.py")}
-    assert modules - built == set()  # pyproject.toml lists the packages: a new one must be added there
+    modules = {p.relative_to(src).as_posix() for p in (src / "swarmbed").rglob("*.py")}
+    assert len(modules) > 80 and modules - built == set()  # pyproject.toml lists the packages: a new one must be added there
+    assert {name.split("/")[0] for name in built} == {"swarmbed"}  # one top-level package: no `agent` in site-packages
 
     probe = ("import swarmbed, swarmbed.core.scenario as s; print(swarmbed.__file__); print(s.SCENARIO_DIR); "
              "print(s.load('hall').name, len(s.load('paper_corridor.toml').robots))")

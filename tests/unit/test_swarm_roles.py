@@ -1,4 +1,4 @@
-"""The swarm wired into the robots' roles (agent/swarm_roles.py, the Brain's role switches).
+"""The swarm wired into the robots' roles (swarmbed/agent/swarm_beacon_role.py and swarm_explorer_role.py, composed by the built-in controllers).
 
 Hand-made frames drive single brains; the redeployment test steps the real World with one
 brain, the fail-safe test the in-process harness's tick (swarmbed.tools.inprocess.Lockstep: the
