@@ -13,6 +13,7 @@ from collections.abc import Callable, Iterable
 from swarmbed.core import faults
 from swarmbed.core.scenario import Scenario
 from swarmbed.tools.deploy.host import DeployError, run_host
+from swarmbed.tools.faults import SCHEDULED_KINDS
 
 
 def containers(**labels: str) -> list[str]:
@@ -81,10 +82,7 @@ def docker_fault(run: str, kind: str, robots: Iterable[int]) -> list[str]:
     return [act[kind](run, k) for k in robots]
 
 
-PROCESS_FAULTS = ("kill", "freeze", "restart")
-
-
 def fault_plan(scenario: Scenario) -> list[faults.Planned]:
     """The scenario's process faults, from the one schedule the local launcher and the world
     use (`faults.schedule`): a docker run loses the same robots at the same ticks."""
-    return faults.schedule(scenario, PROCESS_FAULTS)
+    return faults.schedule(scenario, SCHEDULED_KINDS)

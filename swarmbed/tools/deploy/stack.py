@@ -28,7 +28,7 @@ The launcher's end of the run (its clock, the control key for `swarmbed fault`) 
 router through a relay container on the attachable overlay that publishes on 127.0.0.1 only
 (a Swarm service can publish only on every interface). Process faults — the scenario's
 `[[faults]]` kill, freeze, restart and the live `swarmbed fault` ones — are carried out by
-`faults.ContainerFaults`, the compose backend's runner, with the actions of this backend
+the one fault runner (`swarmbed.tools.faults.FaultRunner`, through `deploy.faults.ContainerFaults`), with the actions of this backend
 (`swarm_fault`): `docker kill` / `pause` / `unpause` of the robot's task container when it
 runs on this node; a restart is the container killed and the service given a new task
 (`docker service update --force`); a robot on another node is killed by scaling its service
