@@ -68,3 +68,35 @@ def test_a_mounted_controller_folder_is_importable_in_a_robot_container(image, t
         subprocess.run(base + ["down", "--volumes", "--remove-orphans", "-t", "5"], capture_output=True, timeout=180)
         containers.remove(rd.run)
     assert containers.leftovers(rd.run) == []
+
+
+def test_the_wanderer_example_flies_in_containers_from_its_mounted_folder(image, tmp_path, containers):
+    """The user's way in docker: `swarmbed run examples/wanderer/wanderer.toml --backend docker
+    --controller-path examples/wanderer`; its robots run the wanderer, not the built-in swarm."""
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from swarmbed.core import wire
+    from swarmbed.tools.mcap_read import read_run
+
+    examples = Path(__file__).resolve().parents[2] / "examples"
+    sc = load(str(examples / "wanderer" / "wanderer.toml")).replace(duration_s=8.0)
+    out = tmp_path / "run"
+    try:
+        code = compose.run_scenario_docker(sc, out, controller_paths=[examples / "wanderer"])
+    finally:
+        meta = out / "run.json"
+        if meta.exists():
+            containers.remove(json.loads(meta.read_text())["run"])
+    logs = {p.name: p.read_text()[-1500:] for p in (out / "logs").glob("*.log")}
+    assert code == 0, logs
+    log = read_run(out / "run.mcap")
+    for k in (0, 1):
+        assert {"cruise", "turn"} <= set(log.telemetry[k].mode), set(log.telemetry[k].mode)  # the wanderer's modes
+        track = log.truth[k]
+        assert not (track.state == wire.RobotState.CRASHED).any()
+        assert float(np.hypot(np.diff(track.x_m), np.diff(track.y_m)).sum()) > 1.0
+    summary = json.loads((out / "summary.json").read_text())
+    assert all(rc == 0 for rc in summary["exit_codes"].values()), summary["exit_codes"]
