@@ -27,7 +27,7 @@ def static_nav(nav_m: tuple[float, float, float] | None, perch_margin_m: float) 
     within `perch_margin_m` of that height puts the explorer's top at the ceiling.
     """
 
-    def source(sense: wire.Sense):
+    def source(sense: wire.Sense) -> tuple[tuple[float, float, float], bool] | None:
         if nav_m is None:
             return None
         return nav_m, nav_m[2] >= sense.ceiling_m - perch_margin_m

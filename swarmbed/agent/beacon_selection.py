@@ -40,7 +40,7 @@ def overhead(s: Sighting, max_elevation_rad: float) -> bool:
     return abs(s.elevation_rad) > max_elevation_rad
 
 
-def along_flight_m(s: Sighting, flight_dir_e) -> float:
+def along_flight_m(s: Sighting, flight_dir_e: np.ndarray) -> float:
     """How far ahead (> 0) or behind (< 0) the beacon lies along the flight direction."""
     r_h = s.range_m * math.cos(s.elevation_rad)
     return r_h * math.cos(s.bearing_rad) * float(flight_dir_e[0]) - r_h * math.sin(s.bearing_rad) * float(flight_dir_e[1])

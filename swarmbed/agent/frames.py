@@ -22,6 +22,7 @@ the other robot is above; the horizontal part of the range is what eqs. 2-3 rota
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -82,7 +83,7 @@ def beacon_in_explorer(range_m: float, alpha_rad: float, elevation_of_beacon_rad
     return position_from_bearing(range_m, alpha_rad, elevation_of_beacon_rad)
 
 
-def body_tilt_from_accel(a_e: np.ndarray) -> tuple[float, float]:
+def body_tilt_from_accel(a_e: np.ndarray | Sequence[float]) -> tuple[float, float]:
     """(pitch_rad, roll_rad) that push the explorer along the horizontal vector a_e (explorer frame).
 
     Pitch > 0 accelerates forwards (+x), roll > 0 accelerates to the right (-y): the

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -33,7 +34,7 @@ def _directions(n: int) -> tuple[tuple[float, float], ...]:
     return tuple((math.cos(i * 2.0 * math.pi / n), -math.sin(i * 2.0 * math.pi / n)) for i in range(n))
 
 
-def potential_vector(proximity_m, max_r_m: float) -> np.ndarray:
+def potential_vector(proximity_m: Sequence[float], max_r_m: float) -> np.ndarray:
     """Eq. 12: o^e (3-vector, explorer frame) from N ranges, index i at i·2π/N clockwise from the nose."""
     ox = oy = 0.0
     # plain floats: N is 8 and this runs every cycle of every robot
@@ -61,7 +62,7 @@ class AvoidanceController:
         if self.o_prev is not None:
             self.o_prev = rot2 @ self.o_prev
 
-    def step(self, proximity_m, delta_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, proximity_m: Sequence[float], delta_rad: float) -> tuple[np.ndarray, np.ndarray]:
         """(tilt vector u_oa in the beacon frame, o^b) for this cycle's ranges and δ."""
         o_e = potential_vector(proximity_m, self.max_r_m)
         c, s = math.cos(delta_rad), math.sin(delta_rad)

@@ -31,8 +31,10 @@ import logging
 import os
 import threading
 import time
+from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING
 
-from swarmbed.agent.runner import CYCLE_BUDGET_S, Runner
+from swarmbed.agent.runner import CYCLE_BUDGET_S, Decision, Runner
 from swarmbed.agent.shell import (
     RX_WAIT_S,
     failsafe_telemetry,
@@ -43,6 +45,9 @@ from swarmbed.agent.shell import (
 from swarmbed.core import bus, wire
 from swarmbed.core.outbox import Outbox
 from swarmbed.core.scenario import Scenario, agent_view
+
+if TYPE_CHECKING:
+    import zenoh
 
 log = logging.getLogger("swarmbed.agent")
 
@@ -113,7 +118,7 @@ class PackedRobot:
         self.last_tick = tick
         p.steps += 1
 
-    def send(self, tick: int, d) -> None:
+    def send(self, tick: int, d: Decision) -> None:
         send_decision(self.pack.outbox, self.k, self.out_keys, tick, d, self.view.params.telemetry_with_cmd)
 
     def close(self) -> None:
@@ -125,7 +130,7 @@ class PackedRobot:
 class PackProcess:
     """K robots in one process: the robots, the control thread, the faults the launcher sends."""
 
-    def __init__(self, scenario: Scenario, ids, run: str, session, *, floor: bool = False, control_fd: int | None = None):
+    def __init__(self, scenario: Scenario, ids: Iterable[int], run: str, session: zenoh.Session, *, floor: bool = False, control_fd: int | None = None):
         unknown = sorted(set(ids) - set(scenario.robot_ids))
         if unknown:
             raise ValueError(f"--ids: scenario {scenario.name!r} has no robots {unknown} (ids: {list(scenario.robot_ids)})")
@@ -144,7 +149,7 @@ class PackProcess:
         self.steps = 0
         self.failed = False
         self.closed = False
-        self._on_failure = None
+        self._on_failure: Callable[[], object] | None = None
         self.last_frame_s = time.monotonic()
         # the cycle under way (the watch for hung controllers reads them) and the wake-up's frames
         self.cycle_lock = threading.Lock()
@@ -233,9 +238,11 @@ class PackProcess:
         if action not in ACTIONS or k not in self.ids:
             log.warning("ignored a fault order %r for robot %r (this pack: %s)", action, k, self.ids)
             return
+        killed: PackedRobot | None = None
         with self.cond:
             r = self.robots.get(k)
             if action == "kill" and r is not None:
+                killed = r
                 del self.robots[k]
                 self.frames.pop(k, None)
             elif action in ("freeze", "thaw") and r is not None:
@@ -248,8 +255,8 @@ class PackProcess:
                 pass
             else:
                 return
-        if action == "kill":
-            r.close()
+        if killed is not None:
+            killed.close()
             log.warning("robot %d killed (its brain, subscriptions and token); the pack goes on", k)
         else:
             fresh = PackedRobot(self, k)
@@ -258,13 +265,13 @@ class PackProcess:
                 self.robots[k] = fresh
             log.warning("robot %d restarted with a fresh brain", k)
 
-    def _read_faults(self, buf: list[bytes]) -> None:
+    def _read_faults(self, fd: int, buf: list[bytes]) -> None:
         try:
-            chunk = os.read(self.control_fd, 4096)
+            chunk = os.read(fd, 4096)
         except BlockingIOError:
             return
         if not chunk:  # the launcher closed its end (or died): no more faults
-            asyncio.get_running_loop().remove_reader(self.control_fd)
+            asyncio.get_running_loop().remove_reader(fd)
             return
         buf.append(chunk)
         lines = b"".join(buf).split(b"\n")
@@ -281,9 +288,9 @@ class PackProcess:
     async def run(self, stop: asyncio.Event) -> None:
         loop = asyncio.get_running_loop()
         self._on_failure = lambda: loop.call_soon_threadsafe(stop.set)
-        if self.control_fd is not None:
-            os.set_blocking(self.control_fd, False)
-            loop.add_reader(self.control_fd, self._read_faults, [])
+        if (fd := self.control_fd) is not None:
+            os.set_blocking(fd, False)
+            loop.add_reader(fd, self._read_faults, fd, [])
         self._thread.start()
         cycles = asyncio.ensure_future(watch_cycles(stop, self))
         try:

@@ -26,11 +26,14 @@ does. Nothing here imports the world, the radio or another robot.
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import logging
 import signal
 import threading
 import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from swarmbed.agent.runner import CONTROLLER_FAILED_EXIT, CYCLE_BUDGET_S, Runner
 from swarmbed.agent.shell import (
@@ -45,13 +48,16 @@ from swarmbed.core.outbox import Outbox
 from swarmbed.core.scenario import AgentView, agent_view, load
 from swarmbed.core.shell import add_process_arguments
 
+if TYPE_CHECKING:
+    import zenoh
+
+    from swarmbed.agent.pack import PackProcess
+
 log = logging.getLogger("swarmbed.agent")
 
 
 
 def _ids(text: str) -> list[int]:
-    import argparse
-
     try:
         ids = [int(t) for t in text.split(",") if t.strip()]
     except ValueError:
@@ -61,7 +67,7 @@ def _ids(text: str) -> list[int]:
     return ids
 
 
-def add_arguments(p):
+def add_arguments(p: argparse.ArgumentParser) -> None:
     who = p.add_mutually_exclusive_group(required=True)
     who.add_argument("--id", type=int, help="this robot's id K")
     who.add_argument("--ids", type=_ids, help="a pack: these robots in one process, each its own brain (K,K,...)")
@@ -73,7 +79,7 @@ def add_arguments(p):
 
 
 class AgentProcess:
-    def __init__(self, view: AgentView, run: str, session, *, floor: bool = False):
+    def __init__(self, view: AgentView, run: str, session: zenoh.Session, *, floor: bool = False):
         self.view = view
         self.k = view.robot_id
         self.name = f"robot {self.k}"
@@ -88,7 +94,7 @@ class AgentProcess:
         self.steps = 0
         self.last_tick = 0  # the failsafe report carries the last tick this robot flew
         self.failed = False
-        self._on_failure = None  # set by run(): stops the event loop from the control thread
+        self._on_failure: Callable[[], object] | None = None  # set by run(): stops the event loop from the control thread
         self.last_frame_s = time.monotonic()
         self.cycle_started_s: float | None = None  # monotonic start of the cycle under way, if any
         self.cycle_sense: wire.Sense | None = None
@@ -154,6 +160,7 @@ class AgentProcess:
 
     def _cycle(self, sense: wire.Sense, generation: int = 0) -> None:
         rx = self._packets_for(sense)
+        assert self.brain is not None  # _control_loop answers the floor's frames without one
         self.cycle_sense, self.cycle_started_s = sense, time.monotonic()
         d = self.brain.step(sense, rx)
         with self._cycle_lock:
@@ -221,7 +228,7 @@ class AgentProcess:
         self.outbox.close()
 
 
-async def _main(args) -> int:
+async def _main(args: argparse.Namespace) -> int:
     scenario = load(args.scenario)
     view = agent_view(scenario, args.id) if args.ids is None else None
     bus.one_runtime_thread()
@@ -230,6 +237,7 @@ async def _main(args) -> int:
     stop = asyncio.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop.set)
+    proc: AgentProcess | PackProcess
     if view is None:
         from swarmbed.agent.pack import PackProcess
 
@@ -247,7 +255,7 @@ async def _main(args) -> int:
     return CONTROLLER_FAILED_EXIT if proc.controller_failed else 0
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     who = f"robot-{args.id}" if args.ids is None else f"pack-{','.join(map(str, args.ids))}"
     logging.basicConfig(level=logging.WARNING, format=f"%(asctime)s {who} %(levelname)s %(message)s")
     return asyncio.run(_main(args))

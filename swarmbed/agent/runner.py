@@ -105,7 +105,7 @@ def load(spec: str) -> ControllerFactory:
     cls = getattr(module, class_name, None)
     if cls is None or not callable(cls):
         raise ControllerError(f"controller {spec!r}: module {module_name!r} ({module.__file__}) has no class {class_name!r}")
-    return cls  # type: ignore[no-any-return]
+    return cls
 
 
 def check(cmd: object) -> Command:

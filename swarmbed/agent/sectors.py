@@ -30,6 +30,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 EMPTY, OBSTACLE, BEACON, EXPLORED = 0, 1, 2, 3
 LABEL_NAMES = ("empty", "obstacle", "beacon", "explored")
@@ -72,7 +73,7 @@ def wrap_2pi(a: float) -> float:
     return 0.0 if r >= TWO_PI - 1e-12 else r
 
 
-def angular_distance(a, b):
+def angular_distance(a: ArrayLike, b: ArrayLike) -> np.ndarray | np.float64:
     """|a - b| on the circle, in [0, π]; numpy-broadcasting."""
     d = np.mod(np.asarray(a, dtype=float) - np.asarray(b, dtype=float), TWO_PI)
     return np.minimum(d, TWO_PI - d)
@@ -94,7 +95,7 @@ def nearest_reading(n: int) -> np.ndarray:
     return out
 
 
-def label_ranges(ranges_m: Sequence[float], threshold_m: float) -> np.ndarray:
+def label_ranges(ranges_m: ArrayLike, threshold_m: float) -> np.ndarray:
     """Step 1: (CELLS,) labels, EMPTY where the nearest reading is at least `threshold_m`, else OBSTACLE.
 
     A NaN reading (a failed sensor) is an obstacle: a beacon must not claim space it cannot see.
@@ -201,7 +202,7 @@ def choose_expansion(
     return None
 
 
-def range_towards(ranges_m: Sequence[float], direction_rad: float) -> float:
+def range_towards(ranges_m: ArrayLike, direction_rad: float) -> float:
     """The shortest reading whose own sector overlaps `direction_rad` (the way an explorer would fly)."""
     r = np.asarray(ranges_m, dtype=float).reshape(-1)
     half = math.pi / len(r) * 1.01
@@ -210,7 +211,7 @@ def range_towards(ranges_m: Sequence[float], direction_rad: float) -> float:
 
 
 def spot_distance_m(
-    ranges_m: Sequence[float], direction_rad: float, spacing_m: float, wall_margin_m: float, range_cap_m: float | None
+    ranges_m: ArrayLike, direction_rad: float, spacing_m: float, wall_margin_m: float, range_cap_m: float | None
 ) -> float:
     """How far along `direction_rad` the new beacon should perch.
 

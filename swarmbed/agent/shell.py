@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import asyncio
 import time
+from typing import Protocol
 
+from swarmbed.agent.runner import Decision
 from swarmbed.core import wire
 from swarmbed.core.outbox import Outbox
 
@@ -16,7 +18,18 @@ RX_WAIT_S = 2.0  # lockstep: how long a frame waits for the radio batch it was p
 WORLD_SILENT_S = 1.0  # wall time without a sense frame before the robot reports failsafe
 
 
-def send_decision(outbox: Outbox, k: int, keys: tuple[str, str, str], tick: int, d, with_cmd: bool) -> None:
+class Watched(Protocol):
+    """What the watches below read and call on a shell (AgentProcess or PackProcess)."""
+
+    steps: int
+    last_frame_s: float
+
+    def _failsafe_telemetry(self) -> None: ...
+
+    def check_cycle(self, now_s: float) -> None: ...
+
+
+def send_decision(outbox: Outbox, k: int, keys: tuple[str, str, str], tick: int, d: Decision, with_cmd: bool) -> None:
     """A brain's decision on the bus: its packets, then its command (with its telemetry inside
     when `with_cmd`: one message instead of two), else the telemetry after it."""
     key_tx, key_cmd, key_tel = keys
@@ -31,7 +44,7 @@ def send_decision(outbox: Outbox, k: int, keys: tuple[str, str, str], tick: int,
         send(key_tel, d.telemetry)
 
 
-async def watch_world(stop: asyncio.Event, agent) -> None:
+async def watch_world(stop: asyncio.Event, agent: Watched) -> None:
     """Until `stop`: whenever the world has been silent for WORLD_SILENT_S after `agent` stepped
     at least once, `agent._failsafe_telemetry()` reports it (one robot, or every robot of a pack)."""
     while not stop.is_set():
@@ -42,7 +55,7 @@ async def watch_world(stop: asyncio.Event, agent) -> None:
                 agent._failsafe_telemetry()
 
 
-async def watch_cycles(stop: asyncio.Event, agent) -> None:
+async def watch_cycles(stop: asyncio.Event, agent: Watched) -> None:
     """Until `stop`: ten times a second, `agent.check_cycle(now)` (a controller that hangs is caught
     within CYCLE_BUDGET_S + 0.1 s)."""
     while not stop.is_set():

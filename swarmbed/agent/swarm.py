@@ -189,8 +189,9 @@ class BeaconLogic:
         self._window_rows = max(1, params.range_window_ticks // RANGE_SAMPLE_TICKS)
         self._window: np.ndarray | None = None  # (rows, readings) ring of the latest samples
         self._window_filled = 0
-        self._clear: np.ndarray | None = None  # per direction, the latest reading no robot explained
-        self._longest: np.ndarray | None = None  # per direction, the longest reading no robot explained, ever
+        # (both sized with the window, when it is first made)
+        self._clear = np.full(0, -np.inf)  # per direction, the latest reading no robot explained
+        self._longest = np.full(0, -np.inf)  # per direction, the longest reading no robot explained, ever
         self.range_cap_m: float | None = None  # the longest smoothed reading so far: the sensor's reach
         self.labels: np.ndarray | None = None
         self.expansion: sectors.Expansion | None = None
@@ -420,6 +421,7 @@ class BeaconLogic:
     def _nav_signal(self, sense: wire.Sense) -> NavSignal:
         if self.expansion is not None:
             theta = self.expansion.direction_rad
+            assert self.spot_m is not None  # _expansion() sets both or neither
             x, y = sectors.polar_to_xy(self.spot_m, theta)
             return NavSignal(EXPAND, (x, y, sense.ceiling_m), direction_rad=theta)
         located = [n for n in self.hops.neighbours.fresh() if n.robot_id in self.seen]

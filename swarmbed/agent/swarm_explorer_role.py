@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from swarmbed.agent import packets as pk
 from swarmbed.agent import sectors
@@ -59,7 +60,7 @@ FAILSAFE = "failsafe"  # nothing heard from any beacon: holding, then landing
 IDLE = "idle"  # landed (or landing) for want of a signal
 
 
-def distance_to_leg_m(p_b, d_b) -> float:
+def distance_to_leg_m(p_b: ArrayLike, d_b: ArrayLike) -> float:
     """Horizontal distance from p_b to the segment from the beacon (the origin) to the tip of d_b."""
     p = np.asarray(p_b, dtype=float)[:2]
     d = np.asarray(d_b, dtype=float)[:2]

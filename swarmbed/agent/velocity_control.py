@@ -58,8 +58,8 @@ class PositionFilter:
         """Feed one sample taken dt_s (default T_s) after the last; (p̂(n), v̄(n)), v̄ from eq. 7."""
         sample = np.asarray(sample, dtype=float)
         if self.p_hat is None:
-            self.reset(sample)
-            return self.p_hat.copy(), self.v_hat.copy()
+            self.reset(sample)  # the first sample is the estimate
+            return sample.copy(), self.v_hat.copy()
         dt = self.tick_s if dt_s is None else dt_s
         prev = self.p_hat
         centre = prev + self.v_hat * dt if self.predict else prev

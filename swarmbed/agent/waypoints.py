@@ -32,6 +32,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from swarmbed.core.agent_params import WaypointGains
 
@@ -48,14 +49,14 @@ class Waypoint:
         return np.array(self.xyz_b[:2])
 
 
-def subdivide(d_b, spacing_m: float, perch: bool = False) -> tuple[Waypoint, ...]:
+def subdivide(d_b: ArrayLike, spacing_m: float, perch: bool = False) -> tuple[Waypoint, ...]:
     """The linear subdivision of d^b into k = ⌈|d^b_xy| / spacing_m⌉ waypoints (at least one)."""
     if spacing_m <= 0:
         raise ValueError(f"waypoint spacing {spacing_m} m: expected > 0")
     d = np.asarray(d_b, dtype=float)
     length = float(np.hypot(d[0], d[1]))
     k = max(1, math.ceil(length / spacing_m - 1e-9))
-    out = []
+    out: list[Waypoint] = []
     for i in range(1, k + 1):
         f = i / k
         final = i == k
@@ -88,7 +89,7 @@ class WaypointController:
 
     # -- the set ---------------------------------------------------------------------
 
-    def adopt(self, d_b, perch: bool, p_b: np.ndarray) -> None:
+    def adopt(self, d_b: ArrayLike, perch: bool, p_b: np.ndarray) -> None:
         """A new navigation signal: its waypoints, starting at the first one still ahead of p_b."""
         self.leg_b = np.asarray(d_b, dtype=float)
         n = float(np.hypot(self.leg_b[0], self.leg_b[1]))
@@ -112,13 +113,18 @@ class WaypointController:
         return self.waypoints[self.index] if self.waypoints else None
 
     @property
+    def _wp(self) -> Waypoint:
+        """The current waypoint, where the caller has checked that the set is not empty."""
+        return self.waypoints[self.index]
+
+    @property
     def direction_b(self) -> np.ndarray:
         """Unit horizontal direction of the leg in the beacon frame (zero for a vertical leg)."""
         return self._direction_b
 
     def target_b(self) -> np.ndarray:
         """Where the P controller pulls: the current waypoint, or beyond the tip once passed through it."""
-        w = np.array(self.current.xyz_b)
+        w = np.array(self._wp.xyz_b)
         if self.passed:
             w[:2] += self.g.spacing_m * self.direction_b
         return w
@@ -128,9 +134,9 @@ class WaypointController:
     def blend_sample(self, sample_b: np.ndarray) -> np.ndarray:
         """The R_t recursive filtering: near the waypoint, mix it into the position sample."""
         sample_b = np.asarray(sample_b, dtype=float)
-        if not self.waypoints or self._p_hat_b is None or self.passed or self.current.perch:
+        if not self.waypoints or self._p_hat_b is None or self.passed or self._wp.perch:
             return sample_b
-        w = np.array(self.current.xyz_b)
+        w = np.array(self._wp.xyz_b)
         if float(np.hypot(*(w[:2] - self._p_hat_b[:2]))) >= self.g.rt_m:
             return sample_b
         out = sample_b.copy()
@@ -143,9 +149,8 @@ class WaypointController:
         self._p_hat_b = p
         if not self.waypoints:
             return np.zeros(2), None, {}
-        wp = self.current
-        self._advance(wp, p, time_s)
-        wp = self.current
+        self._advance(self._wp, p, time_s)
+        wp = self._wp
         target = self.target_b()
         e = target - p
         e_xy = e[:2]
@@ -167,7 +172,7 @@ class WaypointController:
     def horizontal_error_m(self, p_hat_b: np.ndarray) -> float:
         if not self.waypoints:
             return math.inf
-        return float(np.hypot(*(self.current.xy - np.asarray(p_hat_b)[:2])))
+        return float(np.hypot(*(self._wp.xy - np.asarray(p_hat_b)[:2])))
 
     def _advance(self, wp: Waypoint, p: np.ndarray, time_s: float) -> None:
         if wp.perch or self.passed:
