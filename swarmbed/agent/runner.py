@@ -11,8 +11,9 @@ in-process harness (swarmbed/tools/inprocess.py) step, the same in both:
   3. a controller that raises, or returns garbage, has failed: the error is logged once with
      its cause, and from that cycle on the robot flies the fail-safe (`failsafe_command`:
      level out and sink to the floor, motors off once landed; a perched robot stays put),
-     its telemetry says `mode = "controller_error"` with the reason, and `failed` is set, so
-     the process ends with `CONTROLLER_FAILED_EXIT` at the end of the run. A controller is
+     its telemetry says `mode = "controller_error"` with the reason, its commands carry
+     `wire.CMD_CONTROLLER_FAILED` (the world logs a "controller_failed" event), and `failed`
+     is set, so the process ends with `CONTROLLER_FAILED_EXIT` at the end of the run. A controller is
      never called again once it failed (its state is suspect).
 
 A controller that hangs (a cycle longer than `CYCLE_BUDGET_S` of wall time) cannot be
@@ -190,10 +191,12 @@ class Runner:
                 if not self.trusted:
                     cmd = check(cmd)
             except Exception as exc:
+                cmd = None  # garbage is not sent, not even on the cycle that returned it
                 what = str(exc) if isinstance(exc, ControllerError) else f"step() raised {type(exc).__name__}: {exc}"
                 self.fail(what, sense.tick, None if isinstance(exc, ControllerError) else exc)
         if cmd is None:
             cmd = failsafe_command(sense)
+            cmd.flags |= wire.CMD_CONTROLLER_FAILED  # the world logs the failure as an event of the run
             cmd.mode = FAILED_MODE
             cmd.telemetry = {"controller_error": 1.0, "failed_tick": float(self.failed_tick)}
         telemetry = None

@@ -91,6 +91,11 @@ FLAG_PROX_FAILED = 1 << 4
 # Cmd.flags
 CMD_MOTORS_ON = 1 << 0
 CMD_RELEASE = 1 << 1  # detach from the ceiling (or lift off the floor) this tick
+# Set by the agent's shell, never by a controller, on every fail-safe command once the
+# robot's controller has failed (raised, hung or returned garbage): a robot may publish only
+# on its own topics, so this is how the failure reaches the world, which logs it as the
+# run's "controller_failed" event. No physics reads it.
+CMD_CONTROLLER_FAILED = 1 << 2
 
 
 # gc=False on every wire struct: messages are trees of plain values that never take part in

@@ -844,8 +844,10 @@ def _run(args, view_url: str | None = None) -> int:
 def _one_line(summary: dict) -> str:
     rt = summary.get("realtime_factor")
     rt_text = f"{rt:.2f}x real time" if isinstance(rt, int | float) else "n/a"
+    failed = summary.get("controller_failed") or []
+    failed_text = f"controller failed: robots {', '.join(map(str, failed))}, " if failed else ""
     return (
         f"{summary.get('scenario')}: {'success' if summary.get('success') else 'no success'}, "
         f"{summary.get('ticks', 0)} ticks, {rt_text}, digest {str(summary.get('digest', ''))[:12]}, "
-        f"→ {summary.get('run_dir')}"
+        f"{failed_text}→ {summary.get('run_dir')}"
     )

@@ -4,9 +4,9 @@ Everything here is read back from the run's MCAP log (the record of what happene
 the servers' `parts/*.json` counters (what each process counted); nothing is taken on
 the word of the launcher. The same function judges a run however it was started
 (local processes or containers). Faults come from the log's "fault" events, robots
-lost and restarted from `robot_lost` and `rejoined`, holes refilled from `perched`
-(`fault_report`); the launcher's own account of what it did is kept beside it, as
-`fault_actions`.
+lost and restarted from `robot_lost` and `rejoined`, holes refilled from `perched`,
+robots whose controller failed from `controller_failed` (`fault_report`); the launcher's
+own account of what it did is kept beside it, as `fault_actions`.
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ def judge(run, scenario: Scenario) -> tuple[bool, dict[str, bool], dict]:
 
 
 def fault_report(run, scenario: Scenario) -> dict:
-    """Faults injected, robots lost, hung and restarted, and holes refilled, from the log's events.
+    """Faults injected, robots lost, hung and restarted, holes refilled, and controllers failed, from the log's events.
 
     A hole is a beacon lost while it was perched (or the base, wherever it stood); it is
     refilled by the first robot to perch within `refill_radius_m` of it after the loss,
@@ -122,6 +122,7 @@ def fault_report(run, scenario: Scenario) -> dict:
         "time_to_refill_s": {"mean": round(float(np.mean(times)), 3), "max": round(float(np.max(times)), 3)}
         if times else None,
         "refill_radius_m": radius_m,
+        "controller_failed": sorted({int(k) for e in events if e.kind == "controller_failed" for k in e.robots}),
     }
 
 
@@ -317,6 +318,7 @@ def write_summary(
     summary["holes"] = report.get("holes", [])
     summary["holes_refilled"] = report.get("holes_refilled", 0)
     summary["time_to_refill_s"] = report.get("time_to_refill_s")
+    summary["controller_failed"] = report.get("controller_failed", [])  # robots whose own controller failed
     summary["fault_actions"] = faults or []  # what the launcher (or the container driver) says it did
     if restarts:
         summary["restarts"] = restarts  # new processes per robot, as the launcher counts them

@@ -131,6 +131,7 @@ class World:
         self.cmd_thrust_frac = np.zeros(n)
         self.cmd_flags = np.zeros(n, dtype=np.int64)
         self._pending: dict[int, tuple[float, float, float, float, int]] = {}  # accepted since the last step, by robot index
+        self._controller_failed: set[int] = set()  # robots whose "controller_failed" is logged (until restarted)
         self._tilt_limit = p.airframe.max_tilt_rad
         self._thrust_limit = p.airframe.max_thrust_frac
 
@@ -185,6 +186,11 @@ class World:
         ):
             self._bad_cmd(k, "absurd", pitch=pitch, roll=roll, yaw=yaw, thrust=thrust, flags=flags)
             return
+        if flags & wire.CMD_CONTROLLER_FAILED and k not in self._controller_failed:
+            # the robot's shell flies the fail-safe for a controller that failed: an event of the
+            # run, once per robot (the agent's log says why); the bit itself moves nothing
+            self._controller_failed.add(k)
+            self._event("controller_failed", [k], self.sim_time_s, tick=self.tick)
         if self.state[i] >= CRASHED:  # CRASHED or DEAD
             self.counters["ignored_cmd"] += 1
             return
@@ -613,6 +619,7 @@ class World:
             s.z_m[i] = self.floor_z_m
         self._settle(i, PERCHED if on_ceiling else LANDED)
         s.thrust_frac[i] = 0.0
+        self._controller_failed.discard(k)  # a new process, a new controller: its failure is another event
         self._pending.pop(i, None)
         self.cmd_flags[i] = 0
         self.cmd_thrust_frac[i] = 0.0

@@ -1,12 +1,14 @@
 """User controllers through real processes: the examples run from their own folders, and a
 controller that raises, returns garbage or hangs is reported and lands instead of ending the run.
 
-Reported how (docs/controllers.md, "When a controller fails"): a log line in the agent's
-log, `mode = "controller_error"` in its telemetry, and the agent's exit code 3 in the
-summary's `exit_codes`. The robot flies the fail-safe: level, sinking to the floor.
+Reported how (docs/controllers.md, "When a controller fails"): a "controller_failed" event
+in the run's log (the world's, once per robot) and the summary's `controller_failed`, a log
+line in the agent's log, `mode = "controller_error"` in its telemetry, and the agent's exit
+code 3 in the summary's `exit_codes`. The robot flies the fail-safe: level, sinking to the floor.
 """
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -137,3 +139,17 @@ def test_a_failing_controller_is_reported_and_its_robot_lands(tmp_path, pack, cl
         text = (logs / "pack-0.log").read_text()
         assert all(reason in text for reason in REASONS.values()), text[-3000:]
     assert not summary.get("robots_hung"), "the shell answered for the hung controller: the world never waited"
+    # the event of the run: the world's, once per failed robot, at the tick it first flew the
+    # fail-safe (lockstep: the frame the agent's log says the controller failed on; realtime:
+    # that frame's answer arrives while the world has gone on, within the hang's budget)
+    agent_logs = "".join(p.read_text() for p in logs.glob("*.log"))
+    failed_tick = {int(k): int(t) for k, t in re.findall(r"robot (\d+): controller \S+ failed at tick (\d+)", agent_logs)}
+    assert sorted(failed_tick) == sorted(REASONS), agent_logs[-3000:]
+    failed = [e for e in log.events if e.kind == "controller_failed"]
+    assert sorted(r for e in failed for r in e.robots) == sorted(REASONS), failed
+    for e in failed:
+        assert e.source == "world" and len(e.robots) == 1, e
+        at = failed_tick[e.robots[0]]
+        assert e.tick == at if clock == "lockstep" else at <= e.tick <= at + 3 * 50, (e, at)
+    assert summary["controller_failed"] == sorted(REASONS)
+    assert "controller failed: robots 0, 1, 2, 3," in r.stdout, r.stdout

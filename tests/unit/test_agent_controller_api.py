@@ -31,7 +31,7 @@ def view(controller="", role="explorer"):
 def user_module(tmp_path, monkeypatch):
     """A controller module in a folder of its own, on SWARMBED_CONTROLLER_PATH."""
     (tmp_path / "my_ctl.py").write_text(textwrap.dedent("""
-        from swarmbed.agent.controller import Command
+        from swarmbed.agent.controller import Command, Outgoing
         from swarmbed.core import wire
 
         class Hover:
@@ -50,6 +50,13 @@ def user_module(tmp_path, monkeypatch):
         class BadInit:
             def __init__(self, robot):
                 raise ValueError("no")
+
+        class Garbage:
+            def __init__(self, robot):
+                pass
+            def step(self, sense, heard):
+                return Command(pitch_rad=float("nan"), thrust_frac=1.0, flags=wire.CMD_MOTORS_ON,
+                               tx=[Outgoing(wire.Medium.RADIO, 3, b"x" * 11)])
     """))
     monkeypatch.setenv(runner.PATH_ENV, str(tmp_path))
     return tmp_path
@@ -125,6 +132,7 @@ def test_a_malformed_choice_is_a_config_error():
     (Command(yaw_rad=2.0), "attitude"),
     (Command(thrust_frac=-0.1), "thrust_frac"),
     (Command(flags=1 << 5), "flags"),
+    (Command(flags=wire.CMD_CONTROLLER_FAILED), "flags"),  # the shell's to set, not a controller's
     (Command(tx=[Outgoing(wire.Medium.RADIO, BROADCAST, b"x" * 11)]), "11 bytes"),
     (Command(tx=[Outgoing(wire.Medium.RADIO, BROADCAST, b"")]), "0 bytes"),
     (Command(tx=[Outgoing(wire.Medium.RADIO, -5, b"x")]), "dest"),
@@ -151,12 +159,20 @@ def test_a_controller_that_raises_is_out_and_the_robot_sinks_then_stops(user_mod
     ctl = r.controller
     d = r.step(sense(tick=10), [])
     assert r.failed and "RuntimeError: boom" in r.failed and r.failed_tick == 10
-    assert d.flags == wire.CMD_MOTORS_ON and d.thrust_frac == runner.SINK_THRUST_FRAC
+    assert d.flags == wire.CMD_MOTORS_ON | wire.CMD_CONTROLLER_FAILED and d.thrust_frac == runner.SINK_THRUST_FRAC
     assert (d.pitch_rad, d.roll_rad, d.yaw_rad, d.tx) == (0.0, 0.0, 0.0, [])
     assert d.telemetry.mode == runner.FAILED_MODE and d.telemetry.terms["controller_error"] == 1.0
     landed = r.step(sense(tick=11, flags=wire.FLAG_LANDED, altitude_m=0.0), [])
-    assert landed.flags == 0 and landed.thrust_frac == 0.0  # on the floor: motors off
+    assert landed.flags == wire.CMD_CONTROLLER_FAILED and landed.thrust_frac == 0.0  # on the floor: motors off
     assert ctl.calls == 1  # never called again
+
+
+def test_garbage_is_never_sent_the_fail_safe_answers_that_very_cycle(user_module):
+    r = runner.Runner(view("my_ctl:Garbage"))
+    d = r.step(sense(tick=7), [])
+    assert "pitch_rad = nan" in r.failed and r.failed_tick == 7
+    assert (d.pitch_rad, d.tx, d.thrust_frac) == (0.0, [], runner.SINK_THRUST_FRAC)
+    assert d.flags == wire.CMD_MOTORS_ON | wire.CMD_CONTROLLER_FAILED
 
 
 def test_a_controller_that_fails_to_build_flies_the_fail_safe(user_module):

@@ -116,3 +116,21 @@ def test_numpy_numbers_are_numbers():
         b.step()
     assert a.counters["bad_cmd"] == 0
     assert a.digest() == b.digest()
+
+
+def test_a_failed_controller_s_mark_is_one_event_and_moves_nothing():
+    marked, plain = world(), world()
+    events = []
+    for t in range(60):
+        flags = ON | (wire.CMD_CONTROLLER_FAILED if t >= 20 else 0)
+        marked.apply(0, cmd(pitch=0.0, thrust=0.95, flags=flags))
+        plain.apply(0, cmd(pitch=0.0, thrust=0.95))
+        marked.step()
+        plain.step()
+        events += [e for e in marked.drain_events() if e.kind == "controller_failed"]
+        if t == 40:  # robot 0's process dies and comes back: a new controller, which may fail anew
+            for w in (marked, plain):
+                w.remove(0, "test")
+                w.restart(0)
+    assert marked.digest() == plain.digest()
+    assert [(e.tick, e.robots, e.source) for e in events] == [(20, [0], "world"), (41, [0], "world")]
