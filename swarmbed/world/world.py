@@ -19,7 +19,9 @@ the ground truth. One tick, as the world server process drives it:
 Events (`wire.Event`, source "world"): took_off, released, landed, perched, crash
 (detail `into`: wall, robot, floor or ceiling, and `speed_ms`), battery_empty, bad_cmd
 (detail `reason` and the running `count`), target_seen (the first time a perched robot
-or the base sees each of the scenario's targets; detail `target`, its index, and `name`).
+or the base sees each of the scenario's targets; detail `target`, its index, and `name`),
+controller_failed (the first command a robot's shell marks `CMD_CONTROLLER_FAILED`: its
+own controller failed and it flies the fail-safe; once per robot, again after a restart).
 
 Targets (`scenario.targets`) are seen by the IR sensor like robots: within `ir.range_m`,
 in line of sight past the walls, with the same noise; they fill `Sense.targets`
