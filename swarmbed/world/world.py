@@ -19,7 +19,9 @@ the ground truth. One tick, as the world server process drives it:
 Events (`wire.Event`, source "world"): took_off, released, landed, perched, crash
 (detail `into`: wall, robot, floor or ceiling, and `speed_ms`), battery_empty, bad_cmd
 (detail `reason` and the running `count`), target_seen (the first time a perched robot
-or the base sees each of the scenario's targets; detail `target`, its index, and `name`).
+or the base sees each of the scenario's targets; detail `target`, its index, and `name`),
+controller_failed (the first command a robot's shell marks `CMD_CONTROLLER_FAILED`: its
+own controller failed and it flies the fail-safe; once per robot, again after a restart).
 
 Targets (`scenario.targets`) are seen by the IR sensor like robots: within `ir.range_m`,
 in line of sight past the walls, with the same noise; they fill `Sense.targets`
@@ -131,6 +133,7 @@ class World:
         self.cmd_thrust_frac = np.zeros(n)
         self.cmd_flags = np.zeros(n, dtype=np.int64)
         self._pending: dict[int, tuple[float, float, float, float, int]] = {}  # accepted since the last step, by robot index
+        self._controller_failed: set[int] = set()  # robots whose "controller_failed" is logged (until restarted)
         self._tilt_limit = p.airframe.max_tilt_rad
         self._thrust_limit = p.airframe.max_thrust_frac
 
@@ -185,6 +188,11 @@ class World:
         ):
             self._bad_cmd(k, "absurd", pitch=pitch, roll=roll, yaw=yaw, thrust=thrust, flags=flags)
             return
+        if flags & wire.CMD_CONTROLLER_FAILED and k not in self._controller_failed:
+            # the robot's shell flies the fail-safe for a controller that failed: an event of the
+            # run, once per robot (the agent's log says why); the bit itself moves nothing
+            self._controller_failed.add(k)
+            self._event("controller_failed", [k], self.sim_time_s, tick=self.tick)
         if self.state[i] >= CRASHED:  # CRASHED or DEAD
             self.counters["ignored_cmd"] += 1
             return
@@ -613,6 +621,7 @@ class World:
             s.z_m[i] = self.floor_z_m
         self._settle(i, PERCHED if on_ceiling else LANDED)
         s.thrust_frac[i] = 0.0
+        self._controller_failed.discard(k)  # a new process, a new controller: its failure is another event
         self._pending.pop(i, None)
         self.cmd_flags[i] = 0
         self.cmd_thrust_frac[i] = 0.0
