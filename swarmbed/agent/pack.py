@@ -39,8 +39,7 @@ from swarmbed.agent.shell import (
     RX_WAIT_S,
     failsafe_telemetry,
     send_decision,
-    watch_cycles,
-    watch_world,
+    watch,
 )
 from swarmbed.core import bus, wire
 from swarmbed.core.outbox import Outbox
@@ -292,11 +291,7 @@ class PackProcess:
             os.set_blocking(fd, False)
             loop.add_reader(fd, self._read_faults, fd, [])
         self._thread.start()
-        cycles = asyncio.ensure_future(watch_cycles(stop, self))
-        try:
-            await watch_world(stop, self)
-        finally:
-            await cycles
+        await watch(stop, self)
 
     def _failsafe_telemetry(self) -> None:
         with self.cond:

@@ -15,7 +15,7 @@ Two threads, on purpose (measured: an agent's cycle costs least this way):
     failsafe report when the world falls silent.
 The controller (agent/runner.py) is the user's: one that raises or returns garbage is
 reported and flies the fail-safe; one that hangs past `CYCLE_BUDGET_S` is caught by the
-event loop's cycle watch (`watch_cycles`), which answers the stuck frame with the fail-safe
+event loop's watch (`shell.watch`, once a second), which answers the stuck frame with the fail-safe
 and starts a fresh control thread (the stuck one is abandoned: what it sends, if it ever
 returns, is dropped). The process then ends with `CONTROLLER_FAILED_EXIT` at the end of
 the run. Radio batches arrive on a Zenoh callback that files them under a condition variable,
@@ -40,8 +40,7 @@ from swarmbed.agent.shell import (
     RX_WAIT_S,
     failsafe_telemetry,
     send_decision,
-    watch_cycles,
-    watch_world,
+    watch,
 )
 from swarmbed.core import bus, credentials, wire
 from swarmbed.core.outbox import Outbox
@@ -212,11 +211,7 @@ class AgentProcess:
         loop = asyncio.get_running_loop()
         self._on_failure = lambda: loop.call_soon_threadsafe(stop.set)
         self.start()
-        cycles = asyncio.ensure_future(watch_cycles(stop, self))
-        try:
-            await watch_world(stop, self)
-        finally:
-            await cycles
+        await watch(stop, self)
 
     def _failsafe_telemetry(self) -> None:
         self.outbox.send(self._key_tel, failsafe_telemetry(self.k, self.last_tick))

@@ -16,6 +16,7 @@ from swarmbed.core.outbox import Outbox
 
 RX_WAIT_S = 2.0  # lockstep: how long a frame waits for the radio batch it was promised
 WORLD_SILENT_S = 1.0  # wall time without a sense frame before the robot reports failsafe
+WATCH_S = 1.0  # how often the shell looks for a hung controller and a silent world
 
 
 class Watched(Protocol):
@@ -44,25 +45,24 @@ def send_decision(outbox: Outbox, k: int, keys: tuple[str, str, str], tick: int,
         send(key_tel, d.telemetry)
 
 
-async def watch_world(stop: asyncio.Event, agent: Watched) -> None:
-    """Until `stop`: whenever the world has been silent for WORLD_SILENT_S after `agent` stepped
-    at least once, `agent._failsafe_telemetry()` reports it (one robot, or every robot of a pack)."""
+async def watch(stop: asyncio.Event, agent: Watched) -> None:
+    """Until `stop`, once every WATCH_S of wall time: a controller cycle under way for more than
+    CYCLE_BUDGET_S is declared hung (`agent.check_cycle`: caught within CYCLE_BUDGET_S + WATCH_S),
+    and a world silent for WORLD_SILENT_S after `agent` stepped at least once is reported
+    (`agent._failsafe_telemetry()`: one robot, or every robot of a pack).
+
+    One timer for both, at 1 Hz: a wake-up of the event loop costs tens of µs, which a slow
+    lockstep run (0.1x at 200 robots) divides among few ticks; at 10 Hz the cycle watch alone
+    cost a 200-robot run about a third of its agents' CPU.
+    """
     while not stop.is_set():
         try:
-            await asyncio.wait_for(stop.wait(), WORLD_SILENT_S)
+            await asyncio.wait_for(stop.wait(), WATCH_S)
         except TimeoutError:
-            if agent.steps and time.monotonic() - agent.last_frame_s > WORLD_SILENT_S:
+            now = time.monotonic()
+            agent.check_cycle(now)
+            if agent.steps and now - agent.last_frame_s > WORLD_SILENT_S:
                 agent._failsafe_telemetry()
-
-
-async def watch_cycles(stop: asyncio.Event, agent: Watched) -> None:
-    """Until `stop`: ten times a second, `agent.check_cycle(now)` (a controller that hangs is caught
-    within CYCLE_BUDGET_S + 0.1 s)."""
-    while not stop.is_set():
-        try:
-            await asyncio.wait_for(stop.wait(), 0.1)
-        except TimeoutError:
-            agent.check_cycle(time.monotonic())
 
 
 def failsafe_telemetry(k: int, last_tick: int) -> wire.Telemetry:
