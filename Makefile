@@ -28,10 +28,11 @@ test: $(STAMP)
 fast: $(STAMP)
 	$(BIN)/python -m pytest -q -x tests/unit
 
-# What CI checks before the tests: lint, the layers (import-linter) and the pure cores'
+# What CI checks before the tests: lint and format, the layers (import-linter) and the pure cores'
 # types (mypy: what it checks, and how strictly, is [tool.mypy] in pyproject.toml).
 check lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/lint-imports
 	$(BIN)/mypy
 

@@ -14,7 +14,10 @@ from swarmbed.core.errors import UserError
 
 # verb -> (module, one-line help)
 VERBS: dict[str, tuple[str, str]] = {
-    "run": ("swarmbed.tools.launcher", "run a scenario locally as OS processes (router, world, radio, recorder, N agents)"),
+    "run": (
+        "swarmbed.tools.launcher",
+        "run a scenario locally as OS processes (router, world, radio, recorder, N agents)",
+    ),
     "report": ("swarmbed.tools.report", "metrics and plots of a run folder or a folder of trials"),
     "replay": ("swarmbed.tools.replay", "turn a run's MCAP log into a Rerun recording (or open the viewer)"),
     "bench": ("swarmbed.tools.bench", "the scaling benchmark: real-time factor, latency, CPU and memory against N"),

@@ -71,4 +71,3 @@ class BeaconRole:
                     out.tx.append(Outgoing(wire.Medium.RADIO, k, info.encode()))
             out.terms["answering"] = float(len(self.requests))
         return out
-

@@ -43,7 +43,9 @@ def overhead(s: Sighting, max_elevation_rad: float) -> bool:
 def along_flight_m(s: Sighting, flight_dir_e: np.ndarray) -> float:
     """How far ahead (> 0) or behind (< 0) the beacon lies along the flight direction."""
     r_h = s.range_m * math.cos(s.elevation_rad)
-    return r_h * math.cos(s.bearing_rad) * float(flight_dir_e[0]) - r_h * math.sin(s.bearing_rad) * float(flight_dir_e[1])
+    return r_h * math.cos(s.bearing_rad) * float(flight_dir_e[0]) - r_h * math.sin(s.bearing_rad) * float(
+        flight_dir_e[1]
+    )
 
 
 def select_reference(
@@ -69,13 +71,10 @@ def select_reference(
     if flight_dir_e is None or math.hypot(float(flight_dir_e[0]), float(flight_dir_e[1])) < 1e-9:
         return min(seen, key=lambda s: s.range_m).beacon_id
     behind = [
-        s
-        for s in seen
-        if along_flight_m(s, flight_dir_e) <= (0.0 if s.beacon_id == current else -switch_margin_m)
+        s for s in seen if along_flight_m(s, flight_dir_e) <= (0.0 if s.beacon_id == current else -switch_margin_m)
     ]
     if behind:
         return min(behind, key=lambda s: s.range_m).beacon_id
     if any(s.beacon_id == current for s in seen):
         return current
     return min(seen, key=lambda s: s.range_m).beacon_id
-

@@ -379,7 +379,9 @@ class ExplorerRole:
         else:
             terms_b = dict(self.hold_terms)  # a short gap in the fixes: keep the last command
             yaw = 0.0
-        u_oa, o_b = self.avoidance.step(sense.proximity_m, self.delta) if sense.proximity_m else (np.zeros(2), np.zeros(2))
+        u_oa, o_b = (
+            self.avoidance.step(sense.proximity_m, self.delta) if sense.proximity_m else (np.zeros(2), np.zeros(2))
+        )
         terms_b["oa"] = u_oa
         att = combine(terms_b, yaw, self.delta, self.params.max_tilt_cmd_rad, self.params.max_yaw_cmd_rad)
 
@@ -413,7 +415,9 @@ class ExplorerRole:
         """Change to `mode`, one of the transitions of `TRANSITIONS` (anything else is a bug, said at once)."""
         if mode != self.mode:
             if mode not in TRANSITIONS[self.mode]:
-                raise TransitionError(f"explorer {self.id}: no transition {self.mode} -> {mode} (explorer_role.TRANSITIONS)")
+                raise TransitionError(
+                    f"explorer {self.id}: no transition {self.mode} -> {mode} (explorer_role.TRANSITIONS)"
+                )
             self.mode = mode
 
     def _transitions(self, sense: wire.Sense, now: float, fix: bool, altitude: float) -> None:
@@ -457,4 +461,3 @@ class ExplorerRole:
                 self.enter(M.LANDING)
         if self.mode == M.LANDING and sense.flags & wire.FLAG_LANDED:
             self.enter(M.DOWN)
-

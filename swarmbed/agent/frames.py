@@ -63,9 +63,7 @@ def position_from_bearing(range_m: float, bearing_rad: float, elevation_rad: flo
     return np.array([r_h * math.cos(bearing_rad), -r_h * math.sin(bearing_rad), range_m * math.sin(elevation_rad)])
 
 
-def explorer_in_beacon(
-    range_m: float, beta_rad: float, elevation_of_beacon_rad: float
-) -> np.ndarray:
+def explorer_in_beacon(range_m: float, beta_rad: float, elevation_of_beacon_rad: float) -> np.ndarray:
     """Eq. 3, p_e^b: the explorer in its beacon's frame.
 
     The horizontal part comes from β (the beacon's measurement) and the range; the height
@@ -73,9 +71,7 @@ def explorer_in_beacon(
     opposite sign), so z_e^b = -r sin(elevation of the beacon).
     """
     r_h = range_m * math.cos(elevation_of_beacon_rad)
-    return np.array(
-        [r_h * math.cos(beta_rad), -r_h * math.sin(beta_rad), -range_m * math.sin(elevation_of_beacon_rad)]
-    )
+    return np.array([r_h * math.cos(beta_rad), -r_h * math.sin(beta_rad), -range_m * math.sin(elevation_of_beacon_rad)])
 
 
 def beacon_in_explorer(range_m: float, alpha_rad: float, elevation_of_beacon_rad: float) -> np.ndarray:

@@ -129,10 +129,21 @@ class PackedRobot:
 class PackProcess:
     """K robots in one process: the robots, the control thread, the faults the launcher sends."""
 
-    def __init__(self, scenario: Scenario, ids: Iterable[int], run: str, session: zenoh.Session, *, floor: bool = False, control_fd: int | None = None):
+    def __init__(
+        self,
+        scenario: Scenario,
+        ids: Iterable[int],
+        run: str,
+        session: zenoh.Session,
+        *,
+        floor: bool = False,
+        control_fd: int | None = None,
+    ):
         unknown = sorted(set(ids) - set(scenario.robot_ids))
         if unknown:
-            raise ValueError(f"--ids: scenario {scenario.name!r} has no robots {unknown} (ids: {list(scenario.robot_ids)})")
+            raise ValueError(
+                f"--ids: scenario {scenario.name!r} has no robots {unknown} (ids: {list(scenario.robot_ids)})"
+            )
         self.scenario = scenario
         self.ids = sorted(ids)
         self.name = f"pack of robots {','.join(map(str, self.ids))}"
@@ -216,8 +227,9 @@ class PackProcess:
         r.brain.fail(f"step() hung: no answer after {CYCLE_BUDGET_S:g} s", sense.tick)
         r.send(sense.tick, r.brain.step(sense, []))
         r.last_tick = sense.tick
-        self._thread = threading.Thread(target=self._control_loop, args=(self.generation,),
-                                        name=f"pack-control-{self.generation}", daemon=True)
+        self._thread = threading.Thread(
+            target=self._control_loop, args=(self.generation,), name=f"pack-control-{self.generation}", daemon=True
+        )
         self._thread.start()
 
     @property

@@ -164,7 +164,9 @@ class SpotTaken:
 
 
 Packet = NavRequest | NavInfo | BeaconHello | Land | HopCounts | SpotTaken
-_TYPES: dict[int, type[Packet]] = {cls.TYPE: cls for cls in (NavRequest, NavInfo, BeaconHello, Land, HopCounts, SpotTaken)}
+_TYPES: dict[int, type[Packet]] = {
+    cls.TYPE: cls for cls in (NavRequest, NavInfo, BeaconHello, Land, HopCounts, SpotTaken)
+}
 assert all(cls.FORMAT.size <= MAX_PACKET_BYTES for cls in _TYPES.values())
 
 

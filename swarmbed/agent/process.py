@@ -55,7 +55,6 @@ if TYPE_CHECKING:
 log = logging.getLogger("swarmbed.agent")
 
 
-
 def _ids(text: str) -> list[int]:
     try:
         ids = [int(t) for t in text.split(",") if t.strip()]
@@ -70,10 +69,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     who = p.add_mutually_exclusive_group(required=True)
     who.add_argument("--id", type=int, help="this robot's id K")
     who.add_argument("--ids", type=_ids, help="a pack: these robots in one process, each its own brain (K,K,...)")
-    p.add_argument("--floor", action="store_true",
-                   help="no brain: answer every frame with motors off (the messaging floor `swarmbed bench --floor` measures)")
-    p.add_argument("--control-fd", type=int, default=None,
-                   help="a pack: the fd the launcher writes its robots' faults to (kill|freeze|thaw|restart K per line)")
+    p.add_argument(
+        "--floor",
+        action="store_true",
+        help="no brain: answer every frame with motors off (the messaging floor `swarmbed bench --floor` measures)",
+    )
+    p.add_argument(
+        "--control-fd",
+        type=int,
+        default=None,
+        help="a pack: the fd the launcher writes its robots' faults to (kill|freeze|thaw|restart K per line)",
+    )
     add_process_arguments(p)
 
 
@@ -93,17 +99,25 @@ class AgentProcess:
         self.steps = 0
         self.last_tick = 0  # the failsafe report carries the last tick this robot flew
         self.failed = False
-        self._on_failure: Callable[[], object] | None = None  # set by run(): stops the event loop from the control thread
+        self._on_failure: Callable[[], object] | None = (
+            None  # set by run(): stops the event loop from the control thread
+        )
         self.last_frame_s = time.monotonic()
         self.cycle_started_s: float | None = None  # monotonic start of the cycle under way, if any
         self.cycle_sense: wire.Sense | None = None
         self.generation = 0  # a fresh control thread after a hang: the old one's work is dropped
         self._cycle_lock = threading.Lock()  # a cycle's end against the watch declaring it hung
-        self._key_tx, self._key_cmd, self._key_tel = self.keys.tx(self.k), self.keys.cmd(self.k), self.keys.telemetry(self.k)
+        self._key_tx, self._key_cmd, self._key_tel = (
+            self.keys.tx(self.k),
+            self.keys.cmd(self.k),
+            self.keys.telemetry(self.k),
+        )
         for key in (self._key_cmd, self._key_tx, self._key_tel):
             self.outbox.declare(key)
         self._frames = bus.newest(session, self.keys.sense(self.k))
-        self._rx_sub = bus.subscribe_msgs(session, self.keys.rx(self.k), wire.Rx, self._on_rx, on_malformed=self._on_bad_rx)
+        self._rx_sub = bus.subscribe_msgs(
+            session, self.keys.rx(self.k), wire.Rx, self._on_rx, on_malformed=self._on_bad_rx
+        )
         self._token = bus.alive(session, self.keys, f"robot/{self.k}")
         self._thread = threading.Thread(target=self._control_loop, name=f"robot-{self.k}-control", daemon=True)
 
@@ -186,8 +200,12 @@ class AgentProcess:
         send_decision(self.outbox, self.k, keys, sense.tick, d, self.view.params.telemetry_with_cmd)
         self.last_tick = sense.tick
         self.steps += 1
-        self._thread = threading.Thread(target=self._control_loop, args=(self.generation,),
-                                        name=f"robot-{self.k}-control-{self.generation}", daemon=True)
+        self._thread = threading.Thread(
+            target=self._control_loop,
+            args=(self.generation,),
+            name=f"robot-{self.k}-control-{self.generation}",
+            daemon=True,
+        )
         self._thread.start()
 
     @property

@@ -37,4 +37,3 @@ class RoleOutput:
     ref_beacon: int = -1
     waypoint_b: list[float] = field(default_factory=list)
     terms: dict[str, float] = field(default_factory=dict)
-

@@ -105,7 +105,9 @@ def load(spec: str) -> ControllerFactory:
         ) from exc
     cls = getattr(module, class_name, None)
     if cls is None or not callable(cls):
-        raise ControllerError(f"controller {spec!r}: module {module_name!r} ({module.__file__}) has no class {class_name!r}")
+        raise ControllerError(
+            f"controller {spec!r}: module {module_name!r} ({module.__file__}) has no class {class_name!r}"
+        )
     return cls
 
 
@@ -118,7 +120,9 @@ def check(cmd: object) -> Command:
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise ControllerError(f"Command.{name} = {v!r}: expected a finite number")
     if max(abs(cmd.pitch_rad), abs(cmd.roll_rad), abs(cmd.yaw_rad)) > MAX_TILT_RAD:
-        raise ControllerError(f"Command attitude ({cmd.pitch_rad}, {cmd.roll_rad}, {cmd.yaw_rad}) rad: expected within ±{MAX_TILT_RAD}")
+        raise ControllerError(
+            f"Command attitude ({cmd.pitch_rad}, {cmd.roll_rad}, {cmd.yaw_rad}) rad: expected within ±{MAX_TILT_RAD}"
+        )
     if not 0.0 <= cmd.thrust_frac <= MAX_THRUST_FRAC:
         raise ControllerError(f"Command.thrust_frac = {cmd.thrust_frac}: expected 0 .. {MAX_THRUST_FRAC}")
     if not isinstance(cmd.flags, int) or cmd.flags & ~_CMD_FLAGS or cmd.flags < 0:
@@ -135,8 +139,14 @@ def check(cmd: object) -> Command:
             raise ControllerError(f"Outgoing.medium = {o.medium!r}: expected wire.Medium.RADIO or IR")
         if not isinstance(o.dest, int) or not (o.dest == wire.BROADCAST or 0 <= o.dest <= _MAX_ID):
             raise ControllerError(f"Outgoing.dest = {o.dest!r}: expected a robot id or BROADCAST")
-    if not isinstance(cmd.mode, str) or not isinstance(cmd.telemetry, dict) or len(cmd.telemetry) > MAX_TELEMETRY_FIELDS:
-        raise ControllerError(f"Command.mode / telemetry: expected a str and a dict of at most {MAX_TELEMETRY_FIELDS} fields")
+    if (
+        not isinstance(cmd.mode, str)
+        or not isinstance(cmd.telemetry, dict)
+        or len(cmd.telemetry) > MAX_TELEMETRY_FIELDS
+    ):
+        raise ControllerError(
+            f"Command.mode / telemetry: expected a str and a dict of at most {MAX_TELEMETRY_FIELDS} fields"
+        )
     for k, v in cmd.telemetry.items():
         if not isinstance(k, str) or isinstance(v, bool) or not isinstance(v, int | float):
             raise ControllerError(f"Command.telemetry[{k!r}] = {v!r}: expected str -> float")
@@ -180,8 +190,14 @@ class Runner:
             return
         self.failed, self.failed_tick = reason, tick
         self.controller = None
-        log.error("robot %d: controller %s failed at tick %d: %s; the robot flies the fail-safe (lands)",
-                  self.robot.robot_id, self.spec, tick, reason, exc_info=exc)
+        log.error(
+            "robot %d: controller %s failed at tick %d: %s; the robot flies the fail-safe (lands)",
+            self.robot.robot_id,
+            self.spec,
+            tick,
+            reason,
+            exc_info=exc,
+        )
 
     def step(self, sense: wire.Sense, heard: Sequence[wire.RxPacket]) -> Decision:
         cmd: Command | None = None
@@ -203,7 +219,13 @@ class Runner:
         if self.every > 0 and sense.tick % self.every == 0:
             role = self.role if cmd.role is None else cmd.role
             telemetry = wire.Telemetry(
-                self.robot.robot_id, sense.tick, int(role), cmd.mode, cmd.ref_beacon, cmd.waypoint_b,
-                *cmd.hops, cmd.telemetry if self.trusted else {k: float(v) for k, v in cmd.telemetry.items()},
+                self.robot.robot_id,
+                sense.tick,
+                int(role),
+                cmd.mode,
+                cmd.ref_beacon,
+                cmd.waypoint_b,
+                *cmd.hops,
+                cmd.telemetry if self.trusted else {k: float(v) for k, v in cmd.telemetry.items()},
             )
         return Decision(cmd.pitch_rad, cmd.roll_rad, cmd.yaw_rad, cmd.thrust_frac, cmd.flags, cmd.tx, telemetry)

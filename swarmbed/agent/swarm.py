@@ -425,9 +425,7 @@ class BeaconLogic:
             x, y = sectors.polar_to_xy(self.spot_m, theta)
             return NavSignal(EXPAND, (x, y, sense.ceiling_m), direction_rad=theta)
         located = [n for n in self.hops.neighbours.fresh() if n.robot_id in self.seen]
-        towards = min(
-            (n for n in located if n.rev != UNKNOWN), key=lambda n: (n.rev, n.robot_id), default=None
-        ) or min(
+        towards = min((n for n in located if n.rev != UNKNOWN), key=lambda n: (n.rev, n.robot_id), default=None) or min(
             # Past RH_MAX: towards empty space far away, if there is any.
             (n for n in located if n.demand != UNKNOWN),
             key=lambda n: (n.demand, n.robot_id),
@@ -560,7 +558,6 @@ class ExplorerNavigation:
             if now - when <= SEEN_RECENTLY_S and r < self.params.min_spot_gap_m:
                 return False
         return True
-
 
     def beacon_near(
         self, sense: wire.Sense, spot_xy_m: Sequence[float], radius_m: float, exclude: Iterable[int] = ()

@@ -118,8 +118,11 @@ class SwarmRules(ExplorerRules):
     def keep_reference(self, ex: ExplorerRole, sightings: dict[int, Sighting], tick: int) -> bool:
         # not seen this cycle, but a moment ago: the channel's turn, not a loss
         return (
-            ex.ref is not None and ex.ref not in sightings and self.swarm_ref(ex)
-            and self.ref_seen_tick is not None and tick - self.ref_seen_tick <= REF_HOLD_TICKS
+            ex.ref is not None
+            and ex.ref not in sightings
+            and self.swarm_ref(ex)
+            and self.ref_seen_tick is not None
+            and tick - self.ref_seen_tick <= REF_HOLD_TICKS
         )
 
     def before_switch(self, ex: ExplorerRole) -> None:
@@ -269,7 +272,13 @@ class SwarmRules(ExplorerRules):
         """The beacon hanging near the tip of the current perch leg (not the reference itself), or -1."""
         wp = ex.waypoints.current
         p_hat = ex.position.p_hat
-        if ex.ref is None or wp is None or not ex.waypoints.waypoints[-1].perch or not ex.position.ready or p_hat is None:
+        if (
+            ex.ref is None
+            or wp is None
+            or not ex.waypoints.waypoints[-1].perch
+            or not ex.position.ready
+            or p_hat is None
+        ):
             return -1
         tip_b = np.asarray(ex.waypoints.waypoints[-1].xyz_b[:2])
         tip_e = (rot_z(-ex.delta)[:2, :2] @ (tip_b - p_hat[:2])).tolist()

@@ -101,7 +101,10 @@ class WaypointController:
         u = self.direction_b
         here = float(np.dot(u, np.asarray(p_b, dtype=float)[:2]))
         self.index = 0
-        while not self.waypoints[self.index].final and float(np.dot(u, self.waypoints[self.index].xy)) <= here + self.g.epsilon_m:
+        while (
+            not self.waypoints[self.index].final
+            and float(np.dot(u, self.waypoints[self.index].xy)) <= here + self.g.epsilon_m
+        ):
             self.index += 1
 
     @property

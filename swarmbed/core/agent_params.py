@@ -12,7 +12,9 @@ import re
 from dataclasses import dataclass, field
 
 # "package.module:ClassName", or a built-in's short name ("swarm", "paper")
-CONTROLLER_SPEC = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*|[a-z_][a-z0-9_]*)?$")
+CONTROLLER_SPEC = re.compile(
+    r"^([A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*|[a-z_][a-z0-9_]*)?$"
+)
 
 
 def check_controller(spec: str, name: str) -> None:

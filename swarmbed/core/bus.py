@@ -145,8 +145,7 @@ def reachable(endpoint: str) -> bool | None:
 
 # Every Zenoh runtime (tx, rx, accept, net) handed over to one "app" worker thread.
 ONE_THREAD_RUNTIME = (
-    "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app), "
-    "app: (worker_threads: 1))"
+    "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))"
 )
 
 
@@ -344,12 +343,10 @@ def who_of(keys: Keys, key: str) -> str:
     prefix = keys.alive("")
     if not key.startswith(prefix):
         raise ValueError(f"{key!r} is not a liveliness key of run {keys.run!r} (expected {prefix}...)")
-    return key[len(prefix):]
+    return key[len(prefix) :]
 
 
-def watch_alive(
-    session: zenoh.Session, keys: Keys, callback: Callable[[str, bool], None]
-) -> zenoh.Subscriber[None]:
+def watch_alive(session: zenoh.Session, keys: Keys, callback: Callable[[str, bool], None]) -> zenoh.Subscriber[None]:
     """Call `callback(who, is_alive)` for every process that is up now (history) and every later change."""
 
     def on_sample(sample: zenoh.Sample) -> None:

@@ -36,7 +36,9 @@ from swarmbed.core.schema import ConfigError
 SERVER_USERS = ("router", "world", "radio", "recorder", "control", "viewer")
 CREDENTIALS_FILE = "credentials.json"
 SECRETS_DIR = "secrets"
-PASSWORD_BYTES = 24  # 192 bits; token_urlsafe never yields ':' or newlines, which Zenoh's dictionary file would split on
+PASSWORD_BYTES = (
+    24  # 192 bits; token_urlsafe never yields ':' or newlines, which Zenoh's dictionary file would split on
+)
 
 
 class CredentialsError(ConfigError):
@@ -153,7 +155,9 @@ def _read_json(path: Path, what: str) -> object:
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:
-        raise CredentialsError(f"{path}: no such {what} file (the launcher writes it; `swarmbed run` or credentials.write)") from None
+        raise CredentialsError(
+            f"{path}: no such {what} file (the launcher writes it; `swarmbed run` or credentials.write)"
+        ) from None
     except json.JSONDecodeError as exc:
         raise CredentialsError(f"{path}: not valid JSON ({exc}); expected {what}") from None
 
@@ -175,8 +179,10 @@ def load(path: str | Path) -> dict[str, str]:
     """A credentials.json: user -> password."""
     p = Path(path)
     data = _read_json(p, "credentials (user -> password)")
-    if not isinstance(data, dict) or not data or not all(
-        isinstance(u, str) and u and isinstance(pw, str) and pw for u, pw in data.items()
+    if (
+        not isinstance(data, dict)
+        or not data
+        or not all(isinstance(u, str) and u and isinstance(pw, str) and pw for u, pw in data.items())
     ):
         raise CredentialsError(f"{p}: expected a JSON object of user -> password (non-empty strings)")
     for user, pw in data.items():

@@ -46,17 +46,26 @@ from swarmbed.core.scenario import TICK_HZ, Fault, Scenario
 from swarmbed.core.schema import ConfigError
 
 KINDS = (
-    "kill", "freeze", "thaw", "restart", "sensor_failure", "battery_drain",
-    "radio_blackout", "area_blackout", "partition",
+    "kill",
+    "freeze",
+    "thaw",
+    "restart",
+    "sensor_failure",
+    "battery_drain",
+    "radio_blackout",
+    "area_blackout",
+    "partition",
 )
 PROCESS_KINDS = ("kill", "freeze", "thaw", "restart")
 WORLD_KINDS = ("sensor_failure", "battery_drain")
 RADIO_KINDS = ("radio_blackout", "area_blackout", "partition")
-OWNER = {**{k: "launcher" for k in PROCESS_KINDS}, **{k: "world" for k in WORLD_KINDS},
-         **{k: "radio" for k in RADIO_KINDS}}
+OWNER = {
+    **{k: "launcher" for k in PROCESS_KINDS},
+    **{k: "world" for k in WORLD_KINDS},
+    **{k: "radio" for k in RADIO_KINDS},
+}
 
 RESTART_AFTER_S = 1.0  # a scheduled restart without duration_s is down this long
-
 
 
 # -- the schedule (pure) -----------------------------------------------------------------
@@ -130,7 +139,9 @@ def _check(scenario: Scenario, f: Fault, where: str) -> None:
             raise ConfigError(f"{where}: area_m = {list(f.area_m)}: expected [x_min, y_min, x_max, y_max], min <= max")
     elif f.kind == "partition":
         if not f.groups:
-            raise ConfigError(f"{where}: name the groups: groups = [[0, 1, 2], [3, 4]] (robots in no group form one more)")
+            raise ConfigError(
+                f"{where}: name the groups: groups = [[0, 1, 2], [3, 4]] (robots in no group form one more)"
+            )
         members = [k for g in f.groups for k in g]
         if len(set(members)) != len(members):
             raise ConfigError(f"{where}: groups = {[list(g) for g in f.groups]}: a robot may be in one group only")
@@ -143,11 +154,24 @@ def _check(scenario: Scenario, f: Fault, where: str) -> None:
         raise ConfigError(f"{where}: battery_frac = {f.battery_frac}: expected 0..1 of the capacity")
 
 
-def detail(kind: str, *, active: bool = True, live: bool = False, index: int = -1,
-           end_tick: int | None = None, control_id: str = "", **extra: Any) -> dict[str, Any]:
+def detail(
+    kind: str,
+    *,
+    active: bool = True,
+    live: bool = False,
+    index: int = -1,
+    end_tick: int | None = None,
+    control_id: str = "",
+    **extra: Any,
+) -> dict[str, Any]:
     """The `detail` of a "fault" event, the same shape from every process."""
-    d: dict[str, Any] = {"fault": kind, "active": int(active), "live": int(live), "index": index,
-               "end_tick": -1 if end_tick is None else int(end_tick)}
+    d: dict[str, Any] = {
+        "fault": kind,
+        "active": int(active),
+        "live": int(live),
+        "index": index,
+        "end_tick": -1 if end_tick is None else int(end_tick),
+    }
     if control_id:
         d["control_id"] = control_id
     d.update({k: v for k, v in extra.items() if v is not None})

@@ -58,8 +58,17 @@ WORLD_FRAME = "world"
 WIRE_TYPES: dict[wire.Kind, type] = {
     cls.KIND: cls
     for cls in (
-        wire.Clock, wire.Sense, wire.Cmd, wire.Tx, wire.Rx, wire.RadioTick, wire.Barrier,
-        wire.Truth, wire.Telemetry, wire.Event, wire.Control,
+        wire.Clock,
+        wire.Sense,
+        wire.Cmd,
+        wire.Tx,
+        wire.Rx,
+        wire.RadioTick,
+        wire.Barrier,
+        wire.Truth,
+        wire.Telemetry,
+        wire.Event,
+        wire.Control,
     )
 }
 
@@ -204,13 +213,16 @@ def topic_of(key: str, keys: wire.Keys) -> str:
     prefix = keys.prefix + "/"
     if not key.startswith(prefix):
         raise wire.WireError(f"key {key!r} is not under {prefix!r}")
-    return key[len(prefix):]
+    return key[len(prefix) :]
 
 
 # -- Foxglove protobuf views -------------------------------------------------------------
 
 PROTO_TYPES = {
-    TOPIC_TF: FrameTransforms, TOPIC_ROOM: SceneUpdate, TOPIC_ROBOTS: SceneUpdate, TOPIC_POINTS: PointCloud,
+    TOPIC_TF: FrameTransforms,
+    TOPIC_ROOM: SceneUpdate,
+    TOPIC_ROBOTS: SceneUpdate,
+    TOPIC_POINTS: PointCloud,
     TOPIC_LOG: Log,
 }
 
@@ -276,7 +288,7 @@ def frame_transforms(truth: Any, stamp_ns: int) -> bytes:
     n = _POSE_DTYPE.itemsize
     parts = []
     for i, r in enumerate(robots):
-        body = head + _child_field(r.robot_id) + raw[i * n:(i + 1) * n]
+        body = head + _child_field(r.robot_id) + raw[i * n : (i + 1) * n]
         parts.append(b"\x0a" + _varint(len(body)) + body)
     return b"".join(parts)
 
@@ -299,13 +311,41 @@ _PARENT_FIELD = b"\x12" + _varint(len(WORLD_FRAME)) + WORLD_FRAME.encode()
 # translation (field 4, a Vector3 of 3 doubles) and rotation (field 5, a Quaternion of
 # 4 doubles) of one FrameTransform, as a packed record: tag, length, then tag + double each.
 _POSE_DTYPE = np.dtype(
-    [("t4", "u1"), ("l4", "u1"), ("tx", "u1"), ("x", "<f8"), ("ty", "u1"), ("y", "<f8"), ("tz", "u1"), ("z", "<f8"),
-     ("t5", "u1"), ("l5", "u1"), ("tqx", "u1"), ("qx", "<f8"), ("tqy", "u1"), ("qy", "<f8"),
-     ("tqz", "u1"), ("qz", "<f8"), ("tqw", "u1"), ("qw", "<f8")]
+    [
+        ("t4", "u1"),
+        ("l4", "u1"),
+        ("tx", "u1"),
+        ("x", "<f8"),
+        ("ty", "u1"),
+        ("y", "<f8"),
+        ("tz", "u1"),
+        ("z", "<f8"),
+        ("t5", "u1"),
+        ("l5", "u1"),
+        ("tqx", "u1"),
+        ("qx", "<f8"),
+        ("tqy", "u1"),
+        ("qy", "<f8"),
+        ("tqz", "u1"),
+        ("qz", "<f8"),
+        ("tqw", "u1"),
+        ("qw", "<f8"),
+    ]
 )
 _POSE_TEMPLATE = np.zeros((), _POSE_DTYPE)
-for _name, _tag in (("t4", 0x22), ("l4", 27), ("tx", 0x09), ("ty", 0x11), ("tz", 0x19),
-                    ("t5", 0x2A), ("l5", 36), ("tqx", 0x09), ("tqy", 0x11), ("tqz", 0x19), ("tqw", 0x21)):
+for _name, _tag in (
+    ("t4", 0x22),
+    ("l4", 27),
+    ("tx", 0x09),
+    ("ty", 0x11),
+    ("tz", 0x19),
+    ("t5", 0x2A),
+    ("l5", 36),
+    ("tqx", 0x09),
+    ("tqy", 0x11),
+    ("tqz", 0x19),
+    ("tqw", 0x21),
+):
     _POSE_TEMPLATE[_name] = _tag
 
 
@@ -315,12 +355,16 @@ def _child_field(robot_id: int) -> bytes:
     return b"\x1a" + _varint(len(name)) + name
 
 
-_POINT_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
-                         ("red", "u1"), ("green", "u1"), ("blue", "u1"), ("alpha", "u1")])
+_POINT_DTYPE = np.dtype(
+    [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"), ("alpha", "u1")]
+)
 assert _POINT_DTYPE.names is not None and _POINT_DTYPE.fields is not None  # a structured dtype
 _POINT_FIELDS = [
-    PackedElementField(name=name, offset=_POINT_DTYPE.fields[name][1],
-                       type=PackedElementField.FLOAT32 if name in "xyz" else PackedElementField.UINT8)
+    PackedElementField(
+        name=name,
+        offset=_POINT_DTYPE.fields[name][1],
+        type=PackedElementField.FLOAT32 if name in "xyz" else PackedElementField.UINT8,
+    )
     for name in _POINT_DTYPE.names
 ]
 _ROLE_RGBA8 = {role: tuple(round(255 * c) for c in rgba) for role, rgba in ROLE_RGBA.items()}
@@ -336,7 +380,9 @@ def robot_points(truth: Any, roles: dict[int, str], stamp_ns: int) -> bytes:
     if len(pts):
         xyz = np.array([(r.x_m, r.y_m, r.z_m) for r in truth.robots], np.float32)
         pts["x"], pts["y"], pts["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
-        rgba = np.array([_ROLE_RGBA8.get(roles.get(r.robot_id, ""), (128, 128, 128, 255)) for r in truth.robots], np.uint8)
+        rgba = np.array(
+            [_ROLE_RGBA8.get(roles.get(r.robot_id, ""), (128, 128, 128, 255)) for r in truth.robots], np.uint8
+        )
         pts["red"], pts["green"], pts["blue"], pts["alpha"] = rgba.T
     out = PointCloud(frame_id=WORLD_FRAME, point_stride=_POINT_DTYPE.itemsize, fields=_POINT_FIELDS, data=pts.tobytes())
     out.pose.orientation.w = 1.0
@@ -378,9 +424,7 @@ def room_scene(room: Room, targets: tuple[Target, ...] = (), stamp_ns: int = 0) 
     for x1, y1, x2, y2 in room.segments:
         length = math.hypot(x2 - x1, y2 - y1)
         c = walls.cubes.add(color=_color((0.6, 0.6, 0.65, 0.35)))
-        c.pose.CopyFrom(
-            _pose((x1 + x2) / 2, (y1 + y2) / 2, room.floor_z_m + height / 2, math.atan2(y2 - y1, x2 - x1))
-        )
+        c.pose.CopyFrom(_pose((x1 + x2) / 2, (y1 + y2) / 2, room.floor_z_m + height / 2, math.atan2(y2 - y1, x2 - x1)))
         c.size.x, c.size.y, c.size.z = length, WALL_THICKNESS_M, height
     x0, y0, x1, y1 = room.bounds
     floor = out.entities.add(frame_id=WORLD_FRAME, id="floor")

@@ -49,9 +49,7 @@ class Outbox:
         with self._lock:
             pub = self._pubs.get(key)
             if pub is None:
-                pub = self._pubs[key] = bus.publisher(
-                    self._session, key, block=self._block, express=self._express
-                )
+                pub = self._pubs[key] = bus.publisher(self._session, key, block=self._block, express=self._express)
                 self._seq[key] = 0
             seq = self._seq[key]
             self._seq[key] = seq + 1

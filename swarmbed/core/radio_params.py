@@ -34,9 +34,7 @@ class Loss:
     p_bad_to_good: float = 0.3
     loss_good: float = 0.0
     loss_bad: float = 0.8
-    distance_start_frac: float = (
-        1.0  # extra loss grows linearly from this fraction of the range to 1 at the range
-    )
+    distance_start_frac: float = 1.0  # extra loss grows linearly from this fraction of the range to 1 at the range
 
     def __post_init__(self) -> None:
         for name in (
@@ -75,27 +73,23 @@ class Loss:
 class RadioParams:
     max_payload_bytes: int = 10  # the paper's 10-byte packets
     radio_range_m: float = 15.0  # 2.4 GHz low-power indoor
-    radio_wall_factor: float = 0.5  # each wall crossed multiplies the radio range by this (1: walls do nothing, 0: walls stop it)
+    radio_wall_factor: float = (
+        0.5  # each wall crossed multiplies the radio range by this (1: walls do nothing, 0: walls stop it)
+    )
     ir_range_m: float = 7.0  # IR messages: line of sight, as the IR sensor sees
     latency_ticks: int = 1  # lockstep: sent at n, delivered at n + latency
     jitter_ticks: int = 0  # delivery at n + latency + U{-jitter..jitter}, never before n + 1
     budget_pps: float = 500.0  # per-robot send budget, packets per second (10 per 20 ms tick)
-    queue_packets: int = (
-        8  # packets over the budget wait here; beyond it they are dropped as over_budget
-    )
+    queue_packets: int = 8  # packets over the budget wait here; beyond it they are dropped as over_budget
     loss: Loss = field(default_factory=Loss)
 
     def __post_init__(self) -> None:
         if self.latency_ticks < 1:
-            raise ValueError(
-                "latency_ticks must be at least 1 (packets of tick n arrive at n + 1 or later)"
-            )
+            raise ValueError("latency_ticks must be at least 1 (packets of tick n arrive at n + 1 or later)")
         if self.jitter_ticks < 0:
             raise ValueError(f"jitter_ticks = {self.jitter_ticks}: expected 0 or more")
         if self.max_payload_bytes < 0:
-            raise ValueError(
-                f"max_payload_bytes = {self.max_payload_bytes}: expected 0 or more (the paper's is 10)"
-            )
+            raise ValueError(f"max_payload_bytes = {self.max_payload_bytes}: expected 0 or more (the paper's is 10)")
         for name in ("radio_range_m", "ir_range_m"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} = {getattr(self, name)}: expected a range above 0 m")

@@ -64,7 +64,9 @@ class Room:
     walls: tuple[Segment, ...] = ()  # static segments (thin walls, the outline)
     polygons: tuple[tuple[tuple[float, float], ...], ...] = ()  # closed outlines, added as segments
     perch_areas: tuple[Rect, ...] = ()  # where the ceiling holds a robot; empty: everywhere
-    free_area: tuple[Rect, ...] = ()  # floor the robots are meant to cover (coverage metric); empty: the walls' bounding box
+    free_area: tuple[
+        Rect, ...
+    ] = ()  # floor the robots are meant to cover (coverage metric); empty: the walls' bounding box
 
     def __post_init__(self) -> None:
         if self.ceiling_z_m <= self.floor_z_m:
@@ -184,9 +186,11 @@ class Scenario:
 
     def __post_init__(self) -> None:
         if not NAME_RE.match(self.name) or ".." in self.name:
-            raise ValueError(f"name = {self.name[:80]!r}{'...' if len(self.name) > 80 else ''}: expected 1 to "
-                             f"{NAME_MAX} letters, digits, '_', '-' or '.' (not '..'), starting with a letter or "
-                             "digit: it names the run folder")
+            raise ValueError(
+                f"name = {self.name[:80]!r}{'...' if len(self.name) > 80 else ''}: expected 1 to "
+                f"{NAME_MAX} letters, digits, '_', '-' or '.' (not '..'), starting with a letter or "
+                "digit: it names the run folder"
+            )
         if not math.isfinite(self.duration_s) or self.duration_s <= 0:
             raise ValueError(f"duration_s = {self.duration_s}: expected a finite number > 0")
         if not 0 <= self.seed < 2**63:
@@ -230,7 +234,7 @@ class Scenario:
     def packs(self) -> tuple[tuple[int, ...], ...]:
         """The robots of each agent process, in id order, `pack` to a process (the last may hold fewer)."""
         ids = self.robot_ids
-        return tuple(ids[i:i + self.pack] for i in range(0, len(ids), self.pack))
+        return tuple(ids[i : i + self.pack] for i in range(0, len(ids), self.pack))
 
     def robot(self, k: int) -> RobotSpec:
         for r in self.all_robots:
@@ -262,9 +266,11 @@ class Scenario:
             y = cy + (col - (cols - 1) / 2) * s
             if not (bx0 + margin <= x <= bx1 - margin):
                 if x > bx1 - margin:
-                    raise ConfigError(f"{self.name}: {n} generated explorers do not fit in the room (their "
-                                      f"cluster runs out of it at x = {x:.1f} m); run fewer robots, or set [swarm] "
-                                      "cluster_columns, cluster_spacing_m or cluster_offset_m so that it fits")
+                    raise ConfigError(
+                        f"{self.name}: {n} generated explorers do not fit in the room (their "
+                        f"cluster runs out of it at x = {x:.1f} m); run fewer robots, or set [swarm] "
+                        "cluster_columns, cluster_spacing_m or cluster_offset_m so that it fits"
+                    )
                 continue
             if not by0 + margin <= y <= by1 - margin:
                 continue
@@ -361,13 +367,14 @@ def placement_problems(robots: Iterable[RobotSpec], room: Room, radius_m: float)
         if not (math.isfinite(r.x_m) and math.isfinite(r.y_m)):
             out.append(f"{r.id} at ({r.x_m}, {r.y_m}): not a position")
         elif not (x0 <= r.x_m <= x1 and y0 <= r.y_m <= y1):
-            out.append(f"{r.id} at ({r.x_m:g}, {r.y_m:g}) m is outside the room "
-                       f"(x {x0:g}..{x1:g}, y {y0:g}..{y1:g} m)")
+            out.append(f"{r.id} at ({r.x_m:g}, {r.y_m:g}) m is outside the room (x {x0:g}..{x1:g}, y {y0:g}..{y1:g} m)")
         else:
             d, seg = min((_distance_to_segment_m(r.x_m, r.y_m, s), s) for s in segs)
             if d < radius_m:
-                out.append(f"{r.id} at ({r.x_m:g}, {r.y_m:g}) m is inside a wall: {d:.2f} m from the wall "
-                           f"{tuple(round(c, 3) for c in seg)}, closer than its body's radius {radius_m:g} m")
+                out.append(
+                    f"{r.id} at ({r.x_m:g}, {r.y_m:g}) m is inside a wall: {d:.2f} m from the wall "
+                    f"{tuple(round(c, 3) for c in seg)}, closer than its body's radius {radius_m:g} m"
+                )
     return out
 
 

@@ -96,9 +96,7 @@ def build(cls: type, data: dict[str, Any], where: str = "<config>", prefix: str 
     unknown = sorted(set(data) - set(fields))
     if unknown:
         known = ", ".join(sorted(fields))
-        raise ConfigError(
-            f"{where}: unknown field '{_join(prefix, unknown[0])}' (known fields here: {known})"
-        )
+        raise ConfigError(f"{where}: unknown field '{_join(prefix, unknown[0])}' (known fields here: {known})")
     kwargs = {}
     for name, f in fields.items():
         path = _join(prefix, name)
@@ -120,9 +118,7 @@ def to_plain(obj: Any) -> Any:
     """Dataclasses and tuples as TOML-ready dicts and lists (None fields left out)."""
     if dataclasses.is_dataclass(obj):
         return {
-            f.name: to_plain(getattr(obj, f.name))
-            for f in dataclasses.fields(obj)
-            if getattr(obj, f.name) is not None
+            f.name: to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj) if getattr(obj, f.name) is not None
         }
     if isinstance(obj, tuple | list):
         return [to_plain(v) for v in obj]

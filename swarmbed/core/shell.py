@@ -13,7 +13,10 @@ def add_process_arguments(p: argparse.ArgumentParser, *, out: bool = False) -> N
     p.add_argument("--scenario", required=True, help="the run's resolved scenario.toml")
     p.add_argument("--run", required=True, help="the run's name: the <run> of every key expression")
     p.add_argument(
-        "--connect", action="append", default=[], metavar="ENDPOINT",
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
         help="Zenoh router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)",
     )
     p.add_argument("--secret", required=True, help="JSON file with this process's user and password")

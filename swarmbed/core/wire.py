@@ -264,10 +264,11 @@ class Control(_Msg):
 
 
 _SCHEMAS: dict[int, type[_Msg]] = {
-    cls.KIND: cls
-    for cls in (Clock, Sense, Cmd, Tx, Rx, RadioTick, Barrier, Truth, Telemetry, Event, Control)
+    cls.KIND: cls for cls in (Clock, Sense, Cmd, Tx, Rx, RadioTick, Barrier, Truth, Telemetry, Event, Control)
 }
 _KINDS = {int(k): k for k in Kind}
+
+
 def _numpy_scalar(obj: object) -> int | float:
     """A numpy scalar as the Python number it holds (msgspec knows no numpy types).
 

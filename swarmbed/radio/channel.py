@@ -123,16 +123,10 @@ class Channel:
 
         self._now: int | None = None  # the latest tick the channel has seen
         self._seq: dict[int, int] = collections.defaultdict(int)
-        self._credit: dict[
-            int, tuple[float, int]
-        ] = {}  # robot -> (credit, tick it was last brought up to)
+        self._credit: dict[int, tuple[float, int]] = {}  # robot -> (credit, tick it was last brought up to)
         self._queues: dict[int, collections.deque[_Packet]] = {}
-        self._on_air: dict[int, list[_Packet]] = collections.defaultdict(
-            list
-        )  # tick released -> no delivery tick yet
-        self._due: dict[int, list[_Packet]] = collections.defaultdict(
-            list
-        )  # delivery tick -> packets
+        self._on_air: dict[int, list[_Packet]] = collections.defaultdict(list)  # tick released -> no delivery tick yet
+        self._due: dict[int, list[_Packet]] = collections.defaultdict(list)  # delivery tick -> packets
         self._blackouts: list[_Blackout] = []
         self._partitions: list[_Partition] = []
         self._drops: list[tuple[int, int, int, str]] = []
@@ -153,9 +147,7 @@ class Channel:
         if area_m is not None:
             area = tuple(float(v) for v in area_m)
             if len(area) != 4 or area[0] > area[2] or area[1] > area[3]:
-                raise ValueError(
-                    f"blackout area_m = {area}: expected (x_min, y_min, x_max, y_max) with min <= max"
-                )
+                raise ValueError(f"blackout area_m = {area}: expected (x_min, y_min, x_max, y_max) with min <= max")
             box = (area[0], area[1], area[2], area[3])
         members = None if robots is None else frozenset(int(k) for k in robots)
         self._blackouts.append(_Blackout(start_tick, end_tick, members, box))
@@ -168,9 +160,7 @@ class Channel:
         for g, members in enumerate(groups):
             for k in members:
                 if int(k) in group_of:
-                    raise ValueError(
-                        f"partition: robot {k} is in two groups; give each robot one group"
-                    )
+                    raise ValueError(f"partition: robot {k} is in two groups; give each robot one group")
                 group_of[int(k)] = g
         self._partitions.append(_Partition(start_tick, end_tick, group_of))
 
@@ -235,9 +225,7 @@ class Channel:
         for released in sorted(t for t in self._on_air if t < before_tick):
             packets = sorted(self._on_air.pop(released), key=lambda q: (q.sender, q.seq))
             if p.jitter_ticks:
-                jitter = self._rng_jitter.integers(
-                    -p.jitter_ticks, p.jitter_ticks + 1, size=len(packets)
-                )
+                jitter = self._rng_jitter.integers(-p.jitter_ticks, p.jitter_ticks + 1, size=len(packets))
             else:
                 jitter = np.zeros(len(packets), dtype=int)
             for packet, j in zip(packets, jitter.tolist(), strict=True):
@@ -262,15 +250,11 @@ class Channel:
         ids = np.asarray(ids, dtype=np.int64).reshape(-1)
         xyz = np.asarray(xyz, dtype=float).reshape(-1, 3)
         if len(ids) != len(xyz):
-            raise ValueError(
-                f"deliver: {len(ids)} ids but {len(xyz)} positions; pass one (x, y, z) per id"
-            )
+            raise ValueError(f"deliver: {len(ids)} ids but {len(xyz)} positions; pass one (x, y, z) per id")
         order = np.argsort(ids, kind="stable")
         ids, xyz = ids[order], xyz[order]
         index = {k: i for i, k in enumerate(ids.tolist())}
-        receiver_alive = (
-            np.ones(len(ids), dtype=bool) if alive is None else np.isin(ids, list(alive))
-        )
+        receiver_alive = np.ones(len(ids), dtype=bool) if alive is None else np.isin(ids, list(alive))
 
         live: list[_Packet] = []
         for q in packets:
@@ -289,15 +273,9 @@ class Channel:
         receiver, packet = np.nonzero((reasons == DELIVERED).T)
         rx = [wire.RxPacket(q.sender, q.medium, q.dest, q.tick_sent, q.payload) for q in live]
         heard = [rx[p] for p in packet.tolist()]  # one RxPacket shared by all who hear it
-        first = (
-            np.flatnonzero(np.r_[True, receiver[1:] != receiver[:-1]])
-            if len(receiver)
-            else receiver
-        )
+        first = np.flatnonzero(np.r_[True, receiver[1:] != receiver[:-1]]) if len(receiver) else receiver
         bounds = np.r_[first, len(receiver)].tolist()
-        return {
-            int(ids[receiver[a]]): heard[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)
-        }
+        return {int(ids[receiver[a]]): heard[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)}
 
     def _gate_all(
         self,
@@ -320,13 +298,9 @@ class Channel:
         senders, row_of = np.unique(sender_ix, return_inverse=True)
         wall_reach_m = max(
             p.ir_range_m if (medium == wire.Medium.IR).any() else -1.0,
-            p.radio_range_m
-            if p.radio_wall_factor < 1.0 and (medium == wire.Medium.RADIO).any()
-            else -1.0,
+            p.radio_range_m if p.radio_wall_factor < 1.0 and (medium == wire.Medium.RADIO).any() else -1.0,
         )
-        distance_m, walls_crossed = propagation.link_geometry(
-            xyz, senders, self.walls, wall_reach_m
-        )
+        distance_m, walls_crossed = propagation.link_geometry(xyz, senders, self.walls, wall_reach_m)
         blacked = self._blacked_out(tick, ids, xyz)
         labels = [self._labels(part, ids) for part in self._partitions if part.holds(tick)]
 
@@ -394,9 +368,7 @@ class Channel:
     @staticmethod
     def _labels(part: _Partition, ids: np.ndarray) -> np.ndarray:
         rest = max(part.group_of.values(), default=-1) + 1
-        return np.fromiter(
-            (part.group_of.get(k, rest) for k in ids.tolist()), dtype=np.int64, count=len(ids)
-        )
+        return np.fromiter((part.group_of.get(k, rest) for k in ids.tolist()), dtype=np.int64, count=len(ids))
 
     def _count_and_log(
         self, tick: int, live: list[_Packet], reasons: np.ndarray, ids: np.ndarray, index: dict[int, int]
@@ -412,9 +384,7 @@ class Channel:
         )
         addressed = np.flatnonzero(dest_col >= 0)
         logged = np.zeros(reasons.shape, dtype=bool)
-        logged[addressed, dest_col[addressed]] = (
-            reasons[addressed, dest_col[addressed]] != DELIVERED
-        )
+        logged[addressed, dest_col[addressed]] = reasons[addressed, dest_col[addressed]] != DELIVERED
         broadcast = dest_col < 0
         b = reasons[broadcast]
         logged[broadcast] = (b == BLACKOUT) | (b == PARTITIONED) | (b == LOST)
@@ -427,14 +397,10 @@ class Channel:
         senders = [q.sender for q in live]
         self._drops += [
             (tick, senders[p], k, _LABELS[r])
-            for p, k, r in zip(
-                rows.tolist(), ids[cols].tolist(), reasons[rows, cols].tolist(), strict=True
-            )
+            for p, k, r in zip(rows.tolist(), ids[cols].tolist(), reasons[rows, cols].tolist(), strict=True)
         ]
 
-    def _drop(
-        self, tick: int, sender: int, receiver: int, reason: Reason, count: bool = True
-    ) -> str:
+    def _drop(self, tick: int, sender: int, receiver: int, reason: Reason, count: bool = True) -> str:
         if count:
             self.counters[reason.label] += 1
         if len(self._drops) < self.drop_log_max:
@@ -460,6 +426,4 @@ class Channel:
 
 def _check_window(what: str, start_tick: int, end_tick: int | None) -> None:
     if end_tick is not None and end_tick <= start_tick:
-        raise ValueError(
-            f"{what}: end_tick {end_tick} must be after start_tick {start_tick} (or None: for ever)"
-        )
+        raise ValueError(f"{what}: end_tick {end_tick} must be after start_tick {start_tick} (or None: for ever)")

@@ -57,8 +57,13 @@ COUNTED = tuple(r for r in Reason if r is not Reason.NOT_RECIPIENT)
 _MEDIA = frozenset(int(m) for m in Medium)
 # plain ints for the hot paths: an IntEnum member costs an attribute lookup through the enum machinery
 DELIVERED, OUT_OF_RANGE, BLOCKED_BY_WALL, DEAD_RECEIVER, BLACKOUT, PARTITIONED, LOST = (
-    int(Reason.DELIVERED), int(Reason.OUT_OF_RANGE), int(Reason.BLOCKED_BY_WALL), int(Reason.DEAD_RECEIVER),
-    int(Reason.BLACKOUT), int(Reason.PARTITIONED), int(Reason.LOST),
+    int(Reason.DELIVERED),
+    int(Reason.OUT_OF_RANGE),
+    int(Reason.BLOCKED_BY_WALL),
+    int(Reason.DEAD_RECEIVER),
+    int(Reason.BLACKOUT),
+    int(Reason.PARTITIONED),
+    int(Reason.LOST),
 )
 NOT_RECIPIENT = int(Reason.NOT_RECIPIENT)
 

@@ -25,9 +25,7 @@ class NoLoss:
     def loss_p(self, senders: np.ndarray, receivers: np.ndarray) -> np.ndarray:
         return np.zeros((len(senders), len(receivers)))
 
-    def step(
-        self, senders: np.ndarray, receivers: np.ndarray, offered: np.ndarray, u: np.ndarray | None
-    ) -> None:
+    def step(self, senders: np.ndarray, receivers: np.ndarray, offered: np.ndarray, u: np.ndarray | None) -> None:
         pass
 
 
@@ -68,13 +66,9 @@ class GilbertElliott:
         return self._bad[np.ix_(s, r)]
 
     def loss_p(self, senders: np.ndarray, receivers: np.ndarray) -> np.ndarray:
-        return np.where(
-            self.is_bad(senders, receivers), self.params.loss_bad, self.params.loss_good
-        )
+        return np.where(self.is_bad(senders, receivers), self.params.loss_bad, self.params.loss_good)
 
-    def step(
-        self, senders: np.ndarray, receivers: np.ndarray, offered: np.ndarray, u: np.ndarray | None
-    ) -> None:
+    def step(self, senders: np.ndarray, receivers: np.ndarray, offered: np.ndarray, u: np.ndarray | None) -> None:
         """Move every offered link on by one packet; u: (P, N) uniforms in [0, 1).
 
         Senders must be distinct within one call: two packets on the same link in one

@@ -178,8 +178,16 @@ class RadioServer:
             dur = faults.control_duration_ticks(c)
             area = faults.control_area(c) if c.kind == "area_blackout" else None
             groups = faults.control_groups(c) if c.kind == "partition" else None
-            self._open(tick, c.kind, list(c.robots), None if dur is None else tick + dur, area, groups,
-                       live=True, control_id=str(c.params.get("id", "")))
+            self._open(
+                tick,
+                c.kind,
+                list(c.robots),
+                None if dur is None else tick + dur,
+                area,
+                groups,
+                live=True,
+                control_id=str(c.params.get("id", "")),
+            )
         for end in [e for e in self.fault_ends if e[0] <= tick]:
             self.fault_ends.remove(end)
             _, kind, robots, detail = end
@@ -273,9 +281,13 @@ class RadioServer:
             lied = missing and missing <= self.untrusted and elapsed >= UNTRUSTED_WAIT_S
             if (have_truth and lied) or elapsed >= PACKETS_TIMEOUT_S or self.stop.is_set():
                 if elapsed >= PACKETS_TIMEOUT_S:
-                    log.error("tick %d: packets named in the barrier never arrived from robots %s; gating "
-                              "what is here, and waiting only %.0f ms for them from now on",
-                              b.tick, sorted(missing), UNTRUSTED_WAIT_S * 1e3)
+                    log.error(
+                        "tick %d: packets named in the barrier never arrived from robots %s; gating "
+                        "what is here, and waiting only %.0f ms for them from now on",
+                        b.tick,
+                        sorted(missing),
+                        UNTRUSTED_WAIT_S * 1e3,
+                    )
                     self.untrusted |= missing
                 for k in missing:
                     self._refuse(k, "tx_missing", self._claimed(b, k) - self.tx_count.get((k, b.tick), 0))
@@ -289,8 +301,11 @@ class RadioServer:
 
     def _missing(self, b: wire.Barrier) -> set[int]:
         """The barrier's robots whose packets are not all in (a claim beyond what a robot can send is cut)."""
-        return {k for k, n in zip(b.robots, b.n_tx, strict=True)
-                if self.tx_count.get((k, b.tick), 0) < min(max(n, 0), self.max_tx)}
+        return {
+            k
+            for k, n in zip(b.robots, b.n_tx, strict=True)
+            if self.tx_count.get((k, b.tick), 0) < min(max(n, 0), self.max_tx)
+        }
 
     def summary(self) -> dict[str, Any]:
         return {

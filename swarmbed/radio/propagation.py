@@ -78,16 +78,12 @@ def link_geometry(
     return distance_m, crossed
 
 
-def effective_range_m(
-    medium: np.ndarray, walls_crossed: np.ndarray, params: RadioParams
-) -> np.ndarray:
+def effective_range_m(medium: np.ndarray, walls_crossed: np.ndarray, params: RadioParams) -> np.ndarray:
     """Range left once the walls on the path are counted: radio shrinks per wall, IR stops at the first."""
     medium = np.asarray(medium)
     walls_crossed = np.asarray(walls_crossed)
     # a table of range by walls crossed: a float power over every pair costs more than the gate
-    table = params.radio_range_m * params.radio_wall_factor ** np.arange(
-        int(walls_crossed.max(initial=0)) + 1
-    )
+    table = params.radio_range_m * params.radio_wall_factor ** np.arange(int(walls_crossed.max(initial=0)) + 1)
     radio = table[walls_crossed]
     ir = np.where(walls_crossed == 0, params.ir_range_m, 0.0)
     return np.where(medium == Medium.IR, ir, radio)
@@ -111,9 +107,7 @@ def reach(
     return out
 
 
-def fade_loss_p(
-    distance_m: np.ndarray, effective_range_m: np.ndarray, start_frac: float
-) -> np.ndarray:
+def fade_loss_p(distance_m: np.ndarray, effective_range_m: np.ndarray, start_frac: float) -> np.ndarray:
     """Probability that distance alone loses the packet: 0 up to start_frac × range, then linear to 1 at the range."""
     distance_m = np.asarray(distance_m, dtype=float)
     effective_range_m = np.asarray(effective_range_m, dtype=float)

@@ -48,10 +48,32 @@ EPILOG = """examples:
 
 KINDS = ("world", "radio", "router", "recorder", "agents")
 FIELDS = (
-    "robots", "clock", "ticks", "wall_s", "realtime_factor", "ticks_on_time_frac", "latency_p50_ms",
-    "latency_p99_ms", "cpu_us_per_robot_tick", "rss_mb_per_agent_mean", "rss_mb_per_agent_max",
-    "uss_mb_per_agent_mean", "pss_mb_per_agent_mean", "window_ticks", "window_realtime_factor", "router_msgs_per_s", "radio_packets_per_s", "inprocess_us_per_robot_tick", "distributed_over_inprocess",
-    "gaps", "robots_hung", "load_avg", "pack", "agent_processes", "floor", "real_over_floor",
+    "robots",
+    "clock",
+    "ticks",
+    "wall_s",
+    "realtime_factor",
+    "ticks_on_time_frac",
+    "latency_p50_ms",
+    "latency_p99_ms",
+    "cpu_us_per_robot_tick",
+    "rss_mb_per_agent_mean",
+    "rss_mb_per_agent_max",
+    "uss_mb_per_agent_mean",
+    "pss_mb_per_agent_mean",
+    "window_ticks",
+    "window_realtime_factor",
+    "router_msgs_per_s",
+    "radio_packets_per_s",
+    "inprocess_us_per_robot_tick",
+    "distributed_over_inprocess",
+    "gaps",
+    "robots_hung",
+    "load_avg",
+    "pack",
+    "agent_processes",
+    "floor",
+    "real_over_floor",
 )
 
 
@@ -63,8 +85,11 @@ def add_arguments(p):
     p.add_argument("--json", default=None, metavar="FILE", help="write the results here (and a PNG beside it)")
     p.add_argument("--only", choices=("world", "radio", "inprocess"), default=None)
     p.add_argument("--keep", default=None, metavar="DIR", help="keep each size's run folder under DIR")
-    p.add_argument("--floor", action="store_true",
-                   help="also run each size with brainless agents (the messaging floor) and print real/floor")
+    p.add_argument(
+        "--floor",
+        action="store_true",
+        help="also run each size with brainless agents (the messaging floor) and print real/floor",
+    )
     p.add_argument("--pack", type=int, default=None, metavar="K", help="K robots per agent process (default 1)")
 
 
@@ -192,8 +217,9 @@ def cost_per_robot_tick(cpu_s_by_process: dict[str, float], ticks: int, robots: 
     return per
 
 
-def bench_size(scenario, n: int, clock: str, duration_s: float, keep: Path | None,
-               pack: int | None = None, floor: bool = False) -> dict:
+def bench_size(
+    scenario, n: int, clock: str, duration_s: float, keep: Path | None, pack: int | None = None, floor: bool = False
+) -> dict:
     from swarmbed.tools.launcher import LocalRun, resolve
 
     sc = resolve(scenario, robots=n, clock=clock, duration_s=duration_s, pack=pack)
@@ -225,7 +251,9 @@ def bench_size(scenario, n: int, clock: str, duration_s: float, keep: Path | Non
             by_name["world"] = float(world.get("cpu_s", 0.0))
         per = cost_per_robot_tick(by_name, window_ticks or ticks, n)
         mem = list(sampler.memory.values()) or [
-            {"rss": st["rss_bytes"], "uss": None, "pss": None} for name, st in lr.process_stats.items() if name.startswith(AGENT_PREFIXES)
+            {"rss": st["rss_bytes"], "uss": None, "pss": None}
+            for name, st in lr.process_stats.items()
+            if name.startswith(AGENT_PREFIXES)
         ]
         rss = [m["rss"] / 2**20 for m in mem]
         uss = [m["uss"] / 2**20 for m in mem if m.get("uss") is not None]
@@ -249,7 +277,9 @@ def bench_size(scenario, n: int, clock: str, duration_s: float, keep: Path | Non
             "window_ticks": window_ticks,
             "window_realtime_factor": window_ticks * TICK_S / window_wall if window_wall > 0 else None,
             # what came over the bus (a command carrying its telemetry is one message, logged as two)
-            "router_msgs_per_s": recorder.get("bus_messages_total", recorder.get("messages_total", 0)) / wall if wall else None,
+            "router_msgs_per_s": recorder.get("bus_messages_total", recorder.get("messages_total", 0)) / wall
+            if wall
+            else None,
             "radio_packets_per_s": radio.get("counters", {}).get("accepted", 0) / wall if wall else None,
             "gaps": recorder.get("gaps_total"),
             "robots_hung": len(world.get("robots_hung", [])),
@@ -271,8 +301,25 @@ def _fmt(v, width=9) -> str:
 
 
 def table(rows: list[dict]) -> str:
-    head = ["N", "clock", "RTF", "on time", "p50 ms", "p99 ms", "µs/r-t", "agent µs", "world µs",
-            "RSS MB", "PSS MB", "msgs/s", "pkts/s", "inproc µs", "ratio", "pack", "load"]
+    head = [
+        "N",
+        "clock",
+        "RTF",
+        "on time",
+        "p50 ms",
+        "p99 ms",
+        "µs/r-t",
+        "agent µs",
+        "world µs",
+        "RSS MB",
+        "PSS MB",
+        "msgs/s",
+        "pkts/s",
+        "inproc µs",
+        "ratio",
+        "pack",
+        "load",
+    ]
     floor = any(r.get("floor") for r in rows)
     if floor:
         head += ["floor RTF", "floor µs", "fl agent", "real/floor"]
@@ -280,11 +327,23 @@ def table(rows: list[dict]) -> str:
     for r in rows:
         per = r["cpu_us_per_robot_tick"]
         vals = [
-            r["robots"], r["clock"], r["realtime_factor"], r["ticks_on_time_frac"], r["latency_p50_ms"],
-            r["latency_p99_ms"], per["total"], per["agents"], per["world"], r["rss_mb_per_agent_mean"],
+            r["robots"],
+            r["clock"],
+            r["realtime_factor"],
+            r["ticks_on_time_frac"],
+            r["latency_p50_ms"],
+            r["latency_p99_ms"],
+            per["total"],
+            per["agents"],
+            per["world"],
+            r["rss_mb_per_agent_mean"],
             r.get("pss_mb_per_agent_mean"),
-            r["router_msgs_per_s"], r["radio_packets_per_s"], r.get("inprocess_us_per_robot_tick"),
-            r.get("distributed_over_inprocess"), r.get("pack", 1), max(r["load_avg"]) if r.get("load_avg") else None,
+            r["router_msgs_per_s"],
+            r["radio_packets_per_s"],
+            r.get("inprocess_us_per_robot_tick"),
+            r.get("distributed_over_inprocess"),
+            r.get("pack", 1),
+            max(r["load_avg"]) if r.get("load_avg") else None,
         ]
         if floor:
             f = r.get("floor") or {}
@@ -361,11 +420,26 @@ def run(args) -> int:
         row["distributed_over_inprocess"] = total / base["us_per_robot_tick"] if base["us_per_robot_tick"] else None
         row["floor"] = row["real_over_floor"] = None  # without --floor: every field, as None
         if args.floor:
-            print(f"bench: {n} robots, {args.clock}, {args.duration:g} s, the floor (no brains) ...", file=sys.stderr, flush=True)
+            print(
+                f"bench: {n} robots, {args.clock}, {args.duration:g} s, the floor (no brains) ...",
+                file=sys.stderr,
+                flush=True,
+            )
             f = bench_size(scenario, n, args.clock, args.duration, keep, pack=args.pack, floor=True)
-            row["floor"] = {k: f[k] for k in ("realtime_factor", "ticks_on_time_frac", "latency_p50_ms", "latency_p99_ms",
-                                              "cpu_us_per_robot_tick", "pss_mb_per_agent_mean", "router_msgs_per_s",
-                                              "window_ticks", "load_avg")}
+            row["floor"] = {
+                k: f[k]
+                for k in (
+                    "realtime_factor",
+                    "ticks_on_time_frac",
+                    "latency_p50_ms",
+                    "latency_p99_ms",
+                    "cpu_us_per_robot_tick",
+                    "pss_mb_per_agent_mean",
+                    "router_msgs_per_s",
+                    "window_ticks",
+                    "load_avg",
+                )
+            }
             ftotal = f["cpu_us_per_robot_tick"]["total"]
             row["real_over_floor"] = total / ftotal if ftotal else None
         rows.append(row)

@@ -85,13 +85,15 @@ def area(text: str) -> tuple[float, float, float, float]:
 def groups(text: str) -> list[list[int]]:
     out = [list(robot_ids(g)) for g in text.split("/")]
     if any(not g for g in out):
-        raise argparse.ArgumentTypeError(f"{text!r}: an empty group (expected ids per group, groups split by /, "
-                                         "e.g. 0,1,2/3,4)")
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: an empty group (expected ids per group, groups split by /, e.g. 0,1,2/3,4)"
+        )
     members = [k for g in out for k in g]
     twice = sorted({k for k in members if members.count(k) > 1})
     if twice:
-        raise argparse.ArgumentTypeError(f"{text!r}: robot {twice[0]} is in more than one group (a robot may be "
-                                         "in one group only)")
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: robot {twice[0]} is in more than one group (a robot may be in one group only)"
+        )
     return out
 
 
@@ -102,7 +104,9 @@ def seed(text: str) -> int:
     try:
         v = int(text.strip())
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer (expected a seed 0 .. 2**63 - 1, e.g. 3)") from None
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not an integer (expected a seed 0 .. 2**63 - 1, e.g. 3)"
+        ) from None
     if not 0 <= v <= SEED_MAX:
         raise argparse.ArgumentTypeError(f"{v}: expected a seed 0 .. 2**63 - 1 (e.g. 3)")
     return v
@@ -122,7 +126,9 @@ def duration(text: str) -> float:
 # to the same endpoint); a typo like `foo/bar` otherwise fails only once the run folder is written.
 ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic")
 ENDPOINT_FORM = "PROTO/HOST:PORT, e.g. tcp/127.0.0.1:7447 (PROTO one of tcp, udp, tls, quic)"
-_HOSTNAME = re.compile(r"^(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$")
+_HOSTNAME = re.compile(
+    r"^(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$"
+)
 
 
 def endpoint(text: str) -> str:
@@ -138,6 +144,7 @@ def endpoint(text: str) -> str:
         ipaddress.ip_address(bare)
     except ValueError:
         if not _HOSTNAME.match(bare):
-            raise argparse.ArgumentTypeError(f"{text!r}: {host!r} is not an IP address or host name "
-                                             f"(expected {ENDPOINT_FORM})") from None
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: {host!r} is not an IP address or host name (expected {ENDPOINT_FORM})"
+            ) from None
     return text.strip()

@@ -95,8 +95,9 @@ class LiveProcessFault:
         if c.kind not in PROCESS_KINDS:
             raise ValueError(f"{c.kind!r} is not a process fault (choose from {', '.join(PROCESS_KINDS)})")
         dur = c.params.get("duration_s")
-        return cls(c.kind, tuple(int(k) for k in c.robots), str(c.params.get("id", "")),
-                   None if dur is None else float(dur))
+        return cls(
+            c.kind, tuple(int(k) for k in c.robots), str(c.params.get("id", "")), None if dur is None else float(dur)
+        )
 
     @property
     def now(self) -> tuple[str, ...]:
@@ -111,8 +112,12 @@ class LiveProcessFault:
 
     def start_detail(self) -> dict:
         """`detail(kind, **this)` of the event when it is done."""
-        return {"live": True, "control_id": self.control_id, "active": self.kind != "thaw",
-                "duration_s": self.duration_s}
+        return {
+            "live": True,
+            "control_id": self.control_id,
+            "active": self.kind != "thaw",
+            "duration_s": self.duration_s,
+        }
 
     def end_detail(self) -> dict:
         """`detail(kind, **this)` of the event when `later` is done (a freeze's thaw, a restart's return)."""
@@ -177,8 +182,7 @@ class FaultRunner:
     `active` 0) and one record in `done`, the summary's `fault_actions`.
     """
 
-    def __init__(self, backend: RobotBackend, plan: Sequence[faults.Planned],
-                 publish: Callable[[wire.Event], None]):
+    def __init__(self, backend: RobotBackend, plan: Sequence[faults.Planned], publish: Callable[[wire.Event], None]):
         others = sorted({p.kind for p in plan} - set(SCHEDULED_KINDS))
         if others:
             raise ValueError(f"scheduled {', '.join(others)}: the fault runner does {', '.join(SCHEDULED_KINDS)}")
@@ -250,8 +254,9 @@ class FaultRunner:
         if p.kind == "freeze":
             frozen = self._act("freeze", p.robots)
             if p.freeze_s is not None and frozen:
-                self._later.append(Later(time.monotonic() + p.freeze_s, "thaw", frozen, "freeze",
-                                         {"active": False, "index": p.index}))
+                self._later.append(
+                    Later(time.monotonic() + p.freeze_s, "thaw", frozen, "freeze", {"active": False, "index": p.index})
+                )
             self._record("freeze", p.robots, p.tick, index=p.index, frozen_s=p.freeze_s)
             return
         codes = self._act("kill", p.robots)
@@ -300,21 +305,42 @@ class FaultRunner:
 def add_arguments(p):
     p.add_argument("kind", choices=KINDS)
     p.add_argument("--run", required=True, metavar="OUT", help="the run folder of the live run")
-    p.add_argument("--robots", type=cli_types.robot_ids, default=(), metavar="IDS",
-                   help="robot ids, comma-separated: 3,4 (checked against OUT/scenario.toml)")
-    p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
-                   help="how long (default: for good); radio and sensor faults: simulated seconds; "
-                        "freeze, restart: wall-clock seconds frozen or down")
-    p.add_argument("--area", type=cli_types.area, default=None, metavar="X0,Y0,X1,Y1",
-                   help="x_min,y_min,x_max,y_max in metres (area_blackout)")
-    p.add_argument("--groups", type=cli_types.groups, default=None, metavar="IDS/IDS",
-                   help="partition groups: 0,1,2/3,4")
+    p.add_argument(
+        "--robots",
+        type=cli_types.robot_ids,
+        default=(),
+        metavar="IDS",
+        help="robot ids, comma-separated: 3,4 (checked against OUT/scenario.toml)",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="how long (default: for good); radio and sensor faults: simulated seconds; "
+        "freeze, restart: wall-clock seconds frozen or down",
+    )
+    p.add_argument(
+        "--area",
+        type=cli_types.area,
+        default=None,
+        metavar="X0,Y0,X1,Y1",
+        help="x_min,y_min,x_max,y_max in metres (area_blackout)",
+    )
+    p.add_argument(
+        "--groups", type=cli_types.groups, default=None, metavar="IDS/IDS", help="partition groups: 0,1,2/3,4"
+    )
     p.add_argument("--sensor", choices=("ir", "proximity", "all"), default="all")
     p.add_argument("--corrupt", action="store_true", help="sensor_failure: corrupt instead of silence")
     p.add_argument("--battery-frac", type=float, default=0.0)
     p.add_argument("--end", action="store_true", help="sensor_failure: end the failure")
-    p.add_argument("--wait", type=float, default=ACK_TIMEOUT_S, metavar="SECONDS",
-                   help="how long to wait for the owner's fault event (0: do not wait)")
+    p.add_argument(
+        "--wait",
+        type=float,
+        default=ACK_TIMEOUT_S,
+        metavar="SECONDS",
+        help="how long to wait for the owner's fault event (0: do not wait)",
+    )
 
 
 def control_message(args) -> wire.Control:
@@ -370,14 +396,17 @@ def check_live_order(msg: wire.Control, rd: rundir.RunDir) -> str:
     unknown = sorted(set(msg.robots) - set(scenario.robot_ids))
     if unknown:
         what = ", ".join(map(str, unknown))
-        raise UserError(f"no robot {what} in the run in {rd.path} (its robots: {_id_ranges(scenario.robot_ids)}, "
-                        f"from {rd.scenario})")
+        raise UserError(
+            f"no robot {what} in the run in {rd.path} (its robots: {_id_ranges(scenario.robot_ids)}, "
+            f"from {rd.scenario})"
+        )
     if rd.finished:
         raise UserError(f"the run in {rd.path} is over ({rd.summary.name} is written): faults go to a live run")
     endpoint = rd.meta.get("endpoint")
     if not endpoint:
-        raise UserError(f"the run in {rd.path} has no router yet ({rd.path / 'run.json'} names no endpoint): "
-                        "is it starting?")
+        raise UserError(
+            f"the run in {rd.path} has no router yet ({rd.path / 'run.json'} names no endpoint): is it starting?"
+        )
     if bus.reachable(endpoint) is False:
         raise UserError(f"the run in {rd.path} is not running (its router at {endpoint} does not answer)")
     return endpoint
@@ -414,8 +443,10 @@ def run(args) -> int:
         # launcher of the run's processes or containers (`swarmbed deploy up`)
         bus.publisher(session, keys.control).put(wire.encode(msg))
         if args.wait > 0 and not acked.wait(args.wait):
-            print(f"swarmbed fault: {msg.kind} sent to run {rd.run}, but the {OWNER[msg.kind]} did not log it "
-                  f"within {args.wait:g} s: has the run ended? (the last tick seen: {tick[0]})")
+            print(
+                f"swarmbed fault: {msg.kind} sent to run {rd.run}, but the {OWNER[msg.kind]} did not log it "
+                f"within {args.wait:g} s: has the run ended? (the last tick seen: {tick[0]})"
+            )
             return 1
         for s in subs:
             s.undeclare()

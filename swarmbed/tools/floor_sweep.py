@@ -72,8 +72,12 @@ def run_floor(seed: int, robots: int, duration_s: float, size_m=floorplan.DEFAUL
     base = sim.ids.index(sc.base.id)
     cover = CoverageMap(sc.room, sc.success.coverage_radius_m)
     rooms = floor.rooms
-    inner = np.array([(x0 + BODY_RADIUS_M, y0 + BODY_RADIUS_M, x1 - BODY_RADIUS_M, y1 - BODY_RADIUS_M)
-                      for x0, y0, x1, y1 in (r.rect for r in rooms)])
+    inner = np.array(
+        [
+            (x0 + BODY_RADIUS_M, y0 + BODY_RADIUS_M, x1 - BODY_RADIUS_M, y1 - BODY_RADIUS_M)
+            for x0, y0, x1, y1 in (r.rect for r in rooms)
+        ]
+    )
     visited = np.zeros(len(rooms), dtype=bool)
     landings: Counter[str] = Counter()
     landing_from: dict[int, str] = {}
@@ -98,8 +102,12 @@ def run_floor(seed: int, robots: int, duration_s: float, size_m=floorplan.DEFAUL
         curve.append(cover.seen_fraction)
         xy = world.s.xy_m
         if len(rooms):
-            inside = ((xy[:, None, 0] >= inner[None, :, 0]) & (xy[:, None, 0] <= inner[None, :, 2])
-                      & (xy[:, None, 1] >= inner[None, :, 1]) & (xy[:, None, 1] <= inner[None, :, 3]))
+            inside = (
+                (xy[:, None, 0] >= inner[None, :, 0])
+                & (xy[:, None, 0] <= inner[None, :, 2])
+                & (xy[:, None, 1] >= inner[None, :, 1])
+                & (xy[:, None, 1] <= inner[None, :, 3])
+            )
             visited |= inside.any(axis=0)
     missed = [r for r, v in zip(rooms, visited, strict=True) if not v]
 
@@ -107,12 +115,22 @@ def run_floor(seed: int, robots: int, duration_s: float, size_m=floorplan.DEFAUL
         return next((float(i + 1) for i, c in enumerate(curve) if c >= frac), None)
 
     return FloorResult(
-        seed=seed, name=floor.name, free_area_m2=round(floor.free_area_m2, 1), robots=robots,
-        duration_s=duration_s, coverage=round(curve[-1], 4), t50_s=first(0.5), t90_s=first(0.9),
-        rooms=len(rooms), rooms_visited=int(visited.sum()), rooms_missed=[r.name for r in missed],
+        seed=seed,
+        name=floor.name,
+        free_area_m2=round(floor.free_area_m2, 1),
+        robots=robots,
+        duration_s=duration_s,
+        coverage=round(curve[-1], 4),
+        t50_s=first(0.5),
+        t90_s=first(0.9),
+        rooms=len(rooms),
+        rooms_visited=int(visited.sum()),
+        rooms_missed=[r.name for r in missed],
         narrowest_missed_door_m=min((r.door_m for r in missed), default=None),
-        crashes=dict(crashes), landings=dict(landings),
-        perched=int((world.state == PERCHED).sum()), wall_s=round(time.perf_counter() - t0, 1),
+        crashes=dict(crashes),
+        landings=dict(landings),
+        perched=int((world.state == PERCHED).sum()),
+        wall_s=round(time.perf_counter() - t0, 1),
         curve=[round(c, 4) for c in curve],
     )
 
@@ -121,8 +139,9 @@ def _run_one(job: tuple[int, int, float, tuple[float, float]]) -> FloorResult:
     return run_floor(*job)
 
 
-def sweep(seeds, robots: int, duration_s: float, size_m=floorplan.DEFAULT_SIZE_M, jobs: int = 1,
-          progress: bool = True) -> list[FloorResult]:
+def sweep(
+    seeds, robots: int, duration_s: float, size_m=floorplan.DEFAULT_SIZE_M, jobs: int = 1, progress: bool = True
+) -> list[FloorResult]:
     todo = [(s, robots, duration_s, size_m) for s in seeds]
     bar = None
     if progress:
@@ -165,23 +184,29 @@ def summarise(results: list[FloorResult]) -> dict:
 
 
 def table(results: list[FloorResult], total: dict) -> str:
-    lines = ["| seed | coverage | 50 % / 90 % at | rooms visited | missed (door) | crashes | landings by reason |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| seed | coverage | 50 % / 90 % at | rooms visited | missed (door) | crashes | landings by reason |",
+        "|---|---|---|---|---|---|---|",
+    ]
 
     def t(v):
         return "—" if v is None else f"{v:.0f} s"
 
     for r in results:
         missed = ", ".join(r.rooms_missed) + (f" ({r.narrowest_missed_door_m:.2f} m)" if r.rooms_missed else "")
-        lines.append(f"| {r.seed} | {r.coverage:.2f} | {t(r.t50_s)} / {t(r.t90_s)} | {r.rooms_visited}/{r.rooms} | "
-                     f"{missed or '—'} | {sum(r.crashes.values())} | "
-                     f"{', '.join(f'{k} {v}' for k, v in sorted(r.landings.items())) or '—'} |")
+        lines.append(
+            f"| {r.seed} | {r.coverage:.2f} | {t(r.t50_s)} / {t(r.t90_s)} | {r.rooms_visited}/{r.rooms} | "
+            f"{missed or '—'} | {sum(r.crashes.values())} | "
+            f"{', '.join(f'{k} {v}' for k, v in sorted(r.landings.items())) or '—'} |"
+        )
     lines.append("")
-    lines.append(f"median coverage {total['coverage_median']}, worst {total['coverage_worst']}, "
-                 f"90 % reached on {total['reached_90pct']} of {total['floors']} floors "
-                 f"(median {t(total['t90_median_s'])}); rooms visited {total['rooms_visited']} of {total['rooms']}, "
-                 f"every room on {total['floors_every_room_visited']} of {total['floors']} floors; "
-                 f"{total['crashes']} crashes")
+    lines.append(
+        f"median coverage {total['coverage_median']}, worst {total['coverage_worst']}, "
+        f"90 % reached on {total['reached_90pct']} of {total['floors']} floors "
+        f"(median {t(total['t90_median_s'])}); rooms visited {total['rooms_visited']} of {total['rooms']}, "
+        f"every room on {total['floors_every_room_visited']} of {total['floors']} floors; "
+        f"{total['crashes']} crashes"
+    )
     return "\n".join(lines)
 
 
@@ -207,11 +232,14 @@ def plot(results: list[FloorResult], path: Path) -> None:
 
 
 def add_arguments(sub) -> None:
-    s = sub.add_parser("sweep", help="run the swarm on generated floors in-process and report coverage",
-                       description="The swarm, with its defaults, on --floors generated floors (seeds "
-                       "1..N or --seeds), in-process lockstep: coverage, time to 90 %, rooms visited, "
-                       "crashes, landings by reason. Example: swarmbed scenario sweep office --floors 20 "
-                       "--robots 40 --duration 600 --out runs/floors")
+    s = sub.add_parser(
+        "sweep",
+        help="run the swarm on generated floors in-process and report coverage",
+        description="The swarm, with its defaults, on --floors generated floors (seeds "
+        "1..N or --seeds), in-process lockstep: coverage, time to 90 %, rooms visited, "
+        "crashes, landings by reason. Example: swarmbed scenario sweep office --floors 20 "
+        "--robots 40 --duration 600 --out runs/floors",
+    )
     s.add_argument("kind", choices=floorplan.KINDS)
     s.add_argument("--floors", type=int, default=20, help="how many floors: seeds 1..N (default 20)")
     s.add_argument("--seeds", default=None, help="these seeds instead, e.g. 3,7,11")

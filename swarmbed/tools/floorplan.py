@@ -95,8 +95,10 @@ class Floor:
     def describe(self) -> str:
         doors = sorted(s.door_m for s in self.rooms)
         extra = sorted({s.kind for s in self.spaces if s.kind in ("cross", "wing", "hall")})
-        return (f"{self.name}: {self.free_area_m2:.0f} m² free, {len(self.rooms)} rooms behind doors "
-                f"{doors[0]:.2f}-{doors[-1]:.2f} m" + (f", with {', '.join(extra)}" if extra else ""))
+        return (
+            f"{self.name}: {self.free_area_m2:.0f} m² free, {len(self.rooms)} rooms behind doors "
+            f"{doors[0]:.2f}-{doors[-1]:.2f} m" + (f", with {', '.join(extra)}" if extra else "")
+        )
 
     def plot(self, path, robots_xy_m=None) -> None:
         """The plan as a PNG: walls, each space shaded and named, the base (and robots if given)."""
@@ -107,8 +109,14 @@ class Floor:
 
         w, h = self.size_m
         fig, ax = plt.subplots(figsize=(w / 2.5, h / 2.5 + 0.6), dpi=100)
-        colours = {"lobby": "#e8f0e0", "corridor": "#eeeeee", "cross": "#eeeeee", "wing": "#f6e7d0",
-                   "room": "#dde8f5", "hall": "#f0dde8"}
+        colours = {
+            "lobby": "#e8f0e0",
+            "corridor": "#eeeeee",
+            "cross": "#eeeeee",
+            "wing": "#f6e7d0",
+            "room": "#dde8f5",
+            "hall": "#f0dde8",
+        }
         for s in self.spaces:
             x0, y0, x1, y1 = s.rect
             ax.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, color=colours[s.kind], lw=0))
@@ -139,8 +147,10 @@ class Floor:
         rows = max(1, math.floor((lobby_m - 0.3 - bx - CLUSTER_OFFSET_M) / CLUSTER_SPACING_M) + 1)
         cols = math.ceil((robots - 1) / rows)
         if (cols - 1) * CLUSTER_SPACING_M > h - 1.0:
-            raise UserError(f"--robots {robots}: more explorers than the lobby of {self.name} holds "
-                            f"({rows * math.floor((h - 1.0) / CLUSTER_SPACING_M + 1)} at most)")
+            raise UserError(
+                f"--robots {robots}: more explorers than the lobby of {self.name} holds "
+                f"({rows * math.floor((h - 1.0) / CLUSTER_SPACING_M + 1)} at most)"
+            )
         lines = [
             f"# Generated: swarmbed scenario generate {self.kind} --seed {self.seed} --size {w:g}x{h:g}"
             f" --robots {robots}",
@@ -160,8 +170,12 @@ class Floor:
             "]",
             "# the spaces, in order: " + ", ".join(s.name for s in self.spaces),
             "free_area = [",
-            *(f"  [{_f(a)}, {_f(b)}, {_f(c)}, {_f(d)}],  # {s.name}" + (f", door {s.door_m:.2f} m" if s.door_m else "")
-              for s in self.spaces for a, b, c, d in [s.rect]),
+            *(
+                f"  [{_f(a)}, {_f(b)}, {_f(c)}, {_f(d)}],  # {s.name}"
+                + (f", door {s.door_m:.2f} m" if s.door_m else "")
+                for s in self.spaces
+                for a, b, c, d in [s.rect]
+            ),
             "]",
             "",
             "[[robots]]",
@@ -197,8 +211,10 @@ def parse_size(text: str) -> tuple[float, float]:
         raise UserError(f"--size {text!r}: expected WIDTHxHEIGHT in metres, e.g. 24x16") from None
     (wlo, whi), (hlo, hhi) = SIZE_RANGE_M
     if not (wlo <= w <= whi and hlo <= h <= hhi):
-        raise UserError(f"--size {text}: expected a width of {wlo:g}-{whi:g} m and a height of {hlo:g}-{hhi:g} m "
-                        "(a lobby, rooms 3-8 m deep on both sides and a corridor must fit)")
+        raise UserError(
+            f"--size {text}: expected a width of {wlo:g}-{whi:g} m and a height of {hlo:g}-{hhi:g} m "
+            "(a lobby, rooms 3-8 m deep on both sides and a corridor must fit)"
+        )
     return w, h
 
 
@@ -289,8 +305,11 @@ def generate(seed: int, size_m: tuple[float, float] = DEFAULT_SIZE_M, kind: str 
         for _ in range(20):
             i = int(rng.integers(0, len(row)))
             j = min(len(row), i + int(rng.integers(2, 4)))
-            if j - i >= 2 and row[j - 1][1] - row[i][0] <= HALL_MAX_M and all(
-                    row[m][1] == row[m + 1][0] for m in range(i, j - 1)):
+            if (
+                j - i >= 2
+                and row[j - 1][1] - row[i][0] <= HALL_MAX_M
+                and all(row[m][1] == row[m + 1][0] for m in range(i, j - 1))
+            ):
                 hall = (side, row[i][0], row[j - 1][1])
                 rooms[side] = row[:i] + row[j:]
                 break
@@ -322,9 +341,12 @@ def generate(seed: int, size_m: tuple[float, float] = DEFAULT_SIZE_M, kind: str 
 
 def add_arguments(p) -> None:
     sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
-    g = sub.add_parser("generate", help="write a generated floor as a scenario file",
-                       description="Write a floor plan drawn from a seed as a scenario: "
-                       "swarmbed scenario generate office --seed 7 --robots 40 -o runs/floors/office-7.toml")
+    g = sub.add_parser(
+        "generate",
+        help="write a generated floor as a scenario file",
+        description="Write a floor plan drawn from a seed as a scenario: "
+        "swarmbed scenario generate office --seed 7 --robots 40 -o runs/floors/office-7.toml",
+    )
     g.add_argument("kind", choices=KINDS, help="the kind of floor")
     g.add_argument("--seed", type=int, default=1, help="the floor's seed: the same seed, the same floor (default 1)")
     g.add_argument("--size", default="24x16", help="WIDTHxHEIGHT in metres (default 24x16: about 380 m²)")

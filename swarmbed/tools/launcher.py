@@ -64,38 +64,76 @@ STOP_TIMEOUT_S = 15.0
 
 def add_arguments(p):
     p.add_argument("scenario", help="a scenario file, or the name of a shipped one (scenarios/*.toml)")
-    p.add_argument("--robots", type=cli_types.sizes, default=None,
-                   help="robots in all (explorers fill up), or a list to sweep: 10,20,40")
-    p.add_argument("--launch-interval", type=cli_types.numbers, default=None,
-                   help="explorer launch interval in s, or a list to sweep: 5,10")
-    p.add_argument("--seed", type=cli_types.seed, default=None, help="the scenario's seed (trials use seed, seed+1, ...)")
+    p.add_argument(
+        "--robots",
+        type=cli_types.sizes,
+        default=None,
+        help="robots in all (explorers fill up), or a list to sweep: 10,20,40",
+    )
+    p.add_argument(
+        "--launch-interval",
+        type=cli_types.numbers,
+        default=None,
+        help="explorer launch interval in s, or a list to sweep: 5,10",
+    )
+    p.add_argument(
+        "--seed", type=cli_types.seed, default=None, help="the scenario's seed (trials use seed, seed+1, ...)"
+    )
     p.add_argument("--trials", type=int, default=1, help="independent trials with consecutive seeds")
     p.add_argument("--clock", choices=("lockstep", "realtime"), default=None)
     p.add_argument("--duration", type=cli_types.duration, default=None, metavar="SECONDS", help="simulated seconds")
-    p.add_argument("--pack", type=int, default=None, metavar="K",
-                   help="K robots per agent process, each its own brain (default: the scenario's pack, 1; "
-                        "README: Packing)")
-    p.add_argument("--out", default=None,
-                   help="the run folder (default runs/<scenario>-<time>); an earlier run there is replaced: "
-                        "the files swarmbed wrote for it are removed first, others are kept")
+    p.add_argument(
+        "--pack",
+        type=int,
+        default=None,
+        metavar="K",
+        help="K robots per agent process, each its own brain (default: the scenario's pack, 1; README: Packing)",
+    )
+    p.add_argument(
+        "--out",
+        default=None,
+        help="the run folder (default runs/<scenario>-<time>); an earlier run there is replaced: "
+        "the files swarmbed wrote for it are removed first, others are kept",
+    )
     p.add_argument("--backend", choices=("local", "docker", "swarm"), default="local")
-    p.add_argument("--view", nargs="?", const="native", default=None, choices=("native", "web"),
-                   help="stream the live run to a Rerun viewer, if one is reachable; `--view web`: serve it in "
-                        "Rerun's web viewer and print the URL to open (after the run, until Ctrl-C)")
+    p.add_argument(
+        "--view",
+        nargs="?",
+        const="native",
+        default=None,
+        choices=("native", "web"),
+        help="stream the live run to a Rerun viewer, if one is reachable; `--view web`: serve it in "
+        "Rerun's web viewer and print the URL to open (after the run, until Ctrl-C)",
+    )
     from swarmbed.tools import webview
 
     webview.add_arguments(p, prefix="web-")
-    p.add_argument("--listen", type=cli_types.endpoint, default=None,
-                   help="router endpoint (default: a free loopback port)")
-    p.add_argument("--max-robots", type=int, default=None, metavar="N",
-                   help="allow swarms of up to N robots, above what this machine is judged to hold "
-                        "(see `swarm_size_limit`): at your own risk")
+    p.add_argument(
+        "--listen", type=cli_types.endpoint, default=None, help="router endpoint (default: a free loopback port)"
+    )
+    p.add_argument(
+        "--max-robots",
+        type=int,
+        default=None,
+        metavar="N",
+        help="allow swarms of up to N robots, above what this machine is judged to hold "
+        "(see `swarm_size_limit`): at your own risk",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--controller", default=None, metavar="SPEC",
-                   help="every robot's controller, 'package.module:ClassName' or a built-in ('swarm', 'paper'); "
-                        "overrides the scenario's [agent] controller (docs/controllers.md)")
-    p.add_argument("--controller-path", action="append", default=[], metavar="DIR",
-                   help="a folder the agents import controllers from (repeatable): SWARMBED_CONTROLLER_PATH")
+    p.add_argument(
+        "--controller",
+        default=None,
+        metavar="SPEC",
+        help="every robot's controller, 'package.module:ClassName' or a built-in ('swarm', 'paper'); "
+        "overrides the scenario's [agent] controller (docs/controllers.md)",
+    )
+    p.add_argument(
+        "--controller-path",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="a folder the agents import controllers from (repeatable): SWARMBED_CONTROLLER_PATH",
+    )
 
 
 def resolve(
@@ -204,8 +242,9 @@ def _hand_secret(pid: int, fd: int, data: bytes) -> None:
         if credentials.wait_undumpable(pid, SECRET_HANDOVER_S):
             os.write(fd, data) if len(data) < 65536 else _write_all(fd, data)
         else:
-            log.warning("process %d did not make itself non-dumpable in %.0f s: its secret not sent",
-                        pid, SECRET_HANDOVER_S)
+            log.warning(
+                "process %d did not make itself non-dumpable in %.0f s: its secret not sent", pid, SECRET_HANDOVER_S
+            )
     except OSError:
         pass  # it died before reading: the launcher reports its death
     finally:
@@ -215,7 +254,7 @@ def _hand_secret(pid: int, fd: int, data: bytes) -> None:
 def _write_all(fd: int, data: bytes) -> None:
     view = memoryview(data)
     while view:
-        view = view[os.write(fd, view):]
+        view = view[os.write(fd, view) :]
 
 
 class ProcessRobots:
@@ -323,8 +362,11 @@ class LocalRun:
         on_disk = ("control", "viewer") if self.view else ("control",)
         self.rd = rundir.prepare(self.scenario, self.out, self.run_name, creds=self.creds, on_disk=on_disk)
         # a packed run: robot -> the name of its agent process
-        self.pack_of = {k: f"pack-{j}" for j, ids in enumerate(self.scenario.packs()) for k in ids} \
-            if self.scenario.pack > 1 else {}
+        self.pack_of = (
+            {k: f"pack-{j}" for j, ids in enumerate(self.scenario.packs()) for k in ids}
+            if self.scenario.pack > 1
+            else {}
+        )
         self.keys = wire.Keys(self.rd.run)
         self.endpoint = self.listen or f"tcp/127.0.0.1:{free_port()}"
         rundir.update_meta(self.rd, endpoint=self.endpoint, backend="local")
@@ -346,17 +388,33 @@ class LocalRun:
 
     def _common(self, user: str) -> list[str]:
         return [
-            "--scenario", str(self.rd.scenario), "--run", self.rd.run,
-            "--connect", self.endpoint, "--secret", SECRET_FD,
+            "--scenario",
+            str(self.rd.scenario),
+            "--run",
+            self.rd.run,
+            "--connect",
+            self.endpoint,
+            "--secret",
+            SECRET_FD,
         ]
 
     def argv_for(self, name: str) -> list[str]:
         """The child's command line; SECRET_FD stands for the pipe `spawn` hands it its secret in."""
         if name == "router":
             return self.py + [
-                "router", "--scenario", str(self.rd.scenario), "--run", self.rd.run,
-                "--credentials", SECRET_FD, "--dictionary", str(self.out / "zenoh-users.txt"),
-                "--listen", self.endpoint, "--config-out", str(self.out / "zenoh-router.json5"),
+                "router",
+                "--scenario",
+                str(self.rd.scenario),
+                "--run",
+                self.rd.run,
+                "--credentials",
+                SECRET_FD,
+                "--dictionary",
+                str(self.out / "zenoh-users.txt"),
+                "--listen",
+                self.endpoint,
+                "--config-out",
+                str(self.out / "zenoh-router.json5"),
             ]
         if name in ("world", "radio"):
             return self.py + [name] + self._common(name) + ["--out", str(self.out)]
@@ -409,8 +467,9 @@ class LocalRun:
         else:
             user = "recorder" if name == "recorder" else name
             secret = json.dumps({"user": user, "password": self.creds[user]})
-        threading.Thread(target=_hand_secret, args=(child.popen.pid, secret_w, secret.encode()),
-                         name=f"secret-{name}", daemon=True).start()
+        threading.Thread(
+            target=_hand_secret, args=(child.popen.pid, secret_w, secret.encode()), name=f"secret-{name}", daemon=True
+        ).start()
         return child
 
     def _wait_router(self, child: Child) -> None:
@@ -613,7 +672,9 @@ class LocalRun:
                 interrupted=interrupted,
                 faults=self.fault_runner.done if self.fault_runner is not None else [],
                 exit_codes={n: c.popen.returncode for n, c in self.children.items() if c.popen is not None},
-                restarts={f"robot-{k}": n for k, n in self.fault_runner.restarts.items()} if self.fault_runner is not None else {},
+                restarts={f"robot-{k}": n for k, n in self.fault_runner.restarts.items()}
+                if self.fault_runner is not None
+                else {},
             )
 
 
@@ -655,8 +716,10 @@ def swarm_size_limit(available_bytes: int | None = None, cores: int | None = Non
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     by_memory = int(available_bytes * MEMORY_SHARE // AGENT_MEMORY_BYTES)
     by_cores = cores * ROBOTS_PER_CORE
-    why = (f"{available_bytes / 2**30:.1f} GiB available x {MEMORY_SHARE:g} / {AGENT_MEMORY_BYTES >> 20} MiB "
-           f"per agent process = {by_memory}; {cores} core(s) x {ROBOTS_PER_CORE} = {by_cores}")
+    why = (
+        f"{available_bytes / 2**30:.1f} GiB available x {MEMORY_SHARE:g} / {AGENT_MEMORY_BYTES >> 20} MiB "
+        f"per agent process = {by_memory}; {cores} core(s) x {ROBOTS_PER_CORE} = {by_cores}"
+    )
     return max(1, min(by_memory, by_cores)), why
 
 
@@ -668,8 +731,10 @@ def check_swarm_size(n: int, max_robots: int | None) -> None:
         return
     limit, why = swarm_size_limit()
     if n > limit:
-        raise ConfigError(f"{n} robots: this machine holds about {limit} as local processes ({why}); "
-                          f"run fewer (--robots {limit}), or pass --max-robots {n} to run them anyway")
+        raise ConfigError(
+            f"{n} robots: this machine holds about {limit} as local processes ({why}); "
+            f"run fewer (--robots {limit}), or pass --max-robots {n} to run them anyway"
+        )
 
 
 def check_generated_placement(sc: Scenario) -> None:
@@ -677,12 +742,14 @@ def check_generated_placement(sc: Scenario) -> None:
     room too (the listed robots are checked when the scenario loads)."""
     from swarmbed.core.scenario import placement_problems
 
-    generated = sc.all_robots[len(sc.robots):]
+    generated = sc.all_robots[len(sc.robots) :]
     problems = placement_problems(generated, sc.room, sc.world.airframe.radius_m)
     if problems:
-        raise ConfigError(f"{sc.name}, {len(sc.robot_ids)} robots: {len(problems)} generated explorer(s) do not fit "
-                          f"in the room, e.g. robot {problems[0]}; run fewer robots, or set [swarm] "
-                          "cluster_columns, cluster_spacing_m or cluster_offset_m so that the cluster fits")
+        raise ConfigError(
+            f"{sc.name}, {len(sc.robot_ids)} robots: {len(problems)} generated explorer(s) do not fit "
+            f"in the room, e.g. robot {problems[0]}; run fewer robots, or set [swarm] "
+            "cluster_columns, cluster_spacing_m or cluster_offset_m so that the cluster fits"
+        )
 
 
 def check_out(out: Path, what: str = "--out") -> None:
@@ -715,8 +782,10 @@ def check_listen(endpoint: str) -> None:
         try:
             s.bind(sockaddr)
         except OSError as exc:
-            raise ConfigError(f"--listen {endpoint}: cannot listen there ({exc.strerror or exc}): "
-                              "is the port in use, or the address not this machine's?") from None
+            raise ConfigError(
+                f"--listen {endpoint}: cannot listen there ({exc.strerror or exc}): "
+                "is the port in use, or the address not this machine's?"
+            ) from None
 
 
 def plan_runs(args) -> tuple[Path, list[tuple[Path, Scenario]]]:
@@ -737,8 +806,16 @@ def plan_runs(args) -> tuple[Path, list[tuple[Path, Scenario]]]:
                 parts = ([f"robots-{n}"] if n is not None else []) + ([f"li-{li:g}"] if li is not None else [])
                 point = out / "_".join(parts)
             for t in range(args.trials):
-                sc = resolve(base, n, seed0 + t, args.clock, args.duration, li, getattr(args, "pack", None),
-                             getattr(args, "controller", None))
+                sc = resolve(
+                    base,
+                    n,
+                    seed0 + t,
+                    args.clock,
+                    args.duration,
+                    li,
+                    getattr(args, "pack", None),
+                    getattr(args, "controller", None),
+                )
                 path = point / f"trial-{t + 1:02d}" if args.trials > 1 else point
                 check_out(path)
                 if getattr(args, "backend", "local") == "local":
@@ -781,8 +858,11 @@ def run(args) -> int:
         print(web.instructions(), file=sys.stderr, flush=True)
         rc = _run(args, web.sdk_url)
         if rc == 0 and web.alive:
-            print(f"swarmbed run: done; the web viewer still serves the run at {web.url} (Ctrl-C stops it)",
-                  file=sys.stderr, flush=True)
+            print(
+                f"swarmbed run: done; the web viewer still serves the run at {web.url} (Ctrl-C stops it)",
+                file=sys.stderr,
+                flush=True,
+            )
             web.serve_until_interrupted()
         return rc
 
@@ -801,8 +881,12 @@ def _run(args, view_url: str | None = None) -> int:
             runs = [(p, sc.replace(agent=replace(sc.agent, telemetry_with_cmd=False))) for p, sc in runs]
         rc = 0
         for path, sc in runs:
-            rc = max(rc, compose.run_scenario_docker(sc, path, view=bool(args.view), view_url=view_url,
-                                                     controller_paths=args.controller_path))
+            rc = max(
+                rc,
+                compose.run_scenario_docker(
+                    sc, path, view=bool(args.view), view_url=view_url, controller_paths=args.controller_path
+                ),
+            )
         return rc
     if args.backend == "swarm":  # a stack on Docker Swarm mode (one zone; `deploy stack --zones` for more)
         from swarmbed.tools.deploy import stack
@@ -821,10 +905,18 @@ def _run(args, view_url: str | None = None) -> int:
     worst = 0
     for i, (path, sc) in enumerate(runs):
         if len(runs) > 1:
-            print(f"[{i + 1}/{len(runs)}] {sc.name} seed {sc.seed}, {len(sc.robot_ids)} robots → {path}", file=sys.stderr)
-        lr = LocalRun(sc, path, listen=args.listen, progress=not args.quiet and sys.stderr.isatty(),
-                      view=bool(args.view), view_url=view_url,
-                      controller_path=controller_path(args.controller_path))
+            print(
+                f"[{i + 1}/{len(runs)}] {sc.name} seed {sc.seed}, {len(sc.robot_ids)} robots → {path}", file=sys.stderr
+            )
+        lr = LocalRun(
+            sc,
+            path,
+            listen=args.listen,
+            progress=not args.quiet and sys.stderr.isatty(),
+            view=bool(args.view),
+            view_url=view_url,
+            controller_path=controller_path(args.controller_path),
+        )
         summary = lr.execute()
         line = _one_line(summary)
         print(line, file=sys.stderr if len(runs) > 1 else sys.stdout)

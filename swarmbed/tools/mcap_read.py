@@ -161,10 +161,11 @@ class _Walker:
             if op == OP_DATA_END:
                 # the data is whole; a file cut in its summary still lacks the closing magic
                 footer = size - len(MAGIC) - 29
-                if bytes(buf[size - len(MAGIC):]) != MAGIC or footer < end or buf[footer] != OP_FOOTER:
+                if bytes(buf[size - len(MAGIC) :]) != MAGIC or footer < end or buf[footer] != OP_FOOTER:
                     r.truncated = True
-                    r.warn("the file has all its data but no intact summary (the recorder was killed "
-                           "while finalising it)")
+                    r.warn(
+                        "the file has all its data but no intact summary (the recorder was killed while finalising it)"
+                    )
                     return
                 break
             if op == OP_METADATA:
@@ -174,10 +175,7 @@ class _Walker:
                 self._record(op, buf, body, end)
             pos = end
         if r.truncated:
-            r.warn(
-                f"the file ends early (the recorder was killed?): read {r.chunks} complete chunks, "
-                "the rest is lost"
-            )
+            r.warn(f"the file ends early (the recorder was killed?): read {r.chunks} complete chunks, the rest is lost")
         if r.chunks == 0 and not r.channels:
             raise McapReadError(f"{r.path}: no complete chunk (the recorder died before its first second)")
 
@@ -186,7 +184,7 @@ class _Walker:
         _start, _end, usize, crc = _CHUNK.unpack_from(buf, body)
         compression, p = _string(buf, body + _CHUNK.size)
         (nrec,) = _U64.unpack_from(buf, p)
-        data = buf[p + 8:p + 8 + nrec]
+        data = buf[p + 8 : p + 8 + nrec]
         try:
             if compression == "lz4":
                 import lz4.frame
@@ -214,7 +212,7 @@ class _Walker:
                     for off in offsets:
                         n = _U64.unpack_from(mv, off + 1)[0]
                         c, seq, lt, pt = _MSG.unpack_from(mv, off + 9)
-                        self.handler(ch, lt, pt, seq, mv[off + 9 + _MSG.size:off + 9 + n])
+                        self.handler(ch, lt, pt, seq, mv[off + 9 + _MSG.size : off + 9 + n])
             return
         # a chunk that declares channels, or whose index is missing: record by record
         pos, size = 0, len(data)
@@ -232,7 +230,7 @@ class _Walker:
                 return  # a message before its channel: not written by our recorder
             ch.count += 1
             if self.wanted[cid]:
-                self.handler(ch, lt, pt, seq, memoryview(buf)[body + _MSG.size:end])
+                self.handler(ch, lt, pt, seq, memoryview(buf)[body + _MSG.size : end])
         elif op == OP_CHANNEL:
             cid, sid = struct.unpack_from("<HH", buf, body)
             topic, p = _string(buf, body + 4)
@@ -249,7 +247,7 @@ class _Walker:
 
 def _string(buf, pos: int) -> tuple[str, int]:
     (n,) = _U32.unpack_from(buf, pos)
-    return bytes(buf[pos + 4:pos + 4 + n]).decode(), pos + 4 + n
+    return bytes(buf[pos + 4 : pos + 4 + n]).decode(), pos + 4 + n
 
 
 def _map(buf, pos: int) -> dict[str, str]:
@@ -405,12 +403,16 @@ class RunLog:
         except ConfigError as exc:
             if strict:
                 raise
-            self.warnings.append(f"the log's scenario does not load with this version ({exc}); "
-                                 "using its room and robots only")
+            self.warnings.append(
+                f"the log's scenario does not load with this version ({exc}); using its room and robots only"
+            )
             log.warning("%s", self.warnings[-1])
         data = tomllib.loads(self.scenario_toml)
-        keep = {k: data[k] for k in ("name", "description", "duration_s", "seed", "clock", "room", "robots",
-                                     "swarm", "targets") if k in data}
+        keep = {
+            k: data[k]
+            for k in ("name", "description", "duration_s", "seed", "clock", "room", "robots", "swarm", "targets")
+            if k in data
+        }
         if "airframe" in data.get("world", {}):
             keep["world"] = {"airframe": data["world"]["airframe"]}
         try:
@@ -553,7 +555,9 @@ def _tracks(frames: list[tuple[int, float, int]], rows: list[tuple]) -> dict[int
     for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, len(rid)], strict=True):
         sl = slice(lo, hi)
         out[int(rid[lo])] = Track(
-            tick=tick[sl], t_s=t_s[sl], **{name: v[sl] for name, v in col.items() if name != "state"},
+            tick=tick[sl],
+            t_s=t_s[sl],
+            **{name: v[sl] for name, v in col.items() if name != "state"},
             state=col["state"][sl].astype(np.int8),
         )
     return out
@@ -561,8 +565,9 @@ def _tracks(frames: list[tuple[int, float, int]], rows: list[tuple]) -> dict[int
 
 def _telemetry(rows: list) -> TelemetryTrack:
     rows.sort(key=lambda m: m.tick)
-    ints = np.array([(m.tick, m.role, m.ref_beacon, m.hops_fwd, m.hops_rev, m.hops_event) for m in rows],
-                    np.int64).reshape(-1, 6)
+    ints = np.array(
+        [(m.tick, m.role, m.ref_beacon, m.hops_fwd, m.hops_rev, m.hops_event) for m in rows], np.int64
+    ).reshape(-1, 6)
     # messages mostly carry the same terms: group by their names, one array per group
     groups: dict[tuple, list[int]] = defaultdict(list)
     for i, m in enumerate(rows):
@@ -575,9 +580,15 @@ def _telemetry(rows: list) -> TelemetryTrack:
             for j, n in enumerate(g):
                 terms[n][idx] = vals[:, j]
     return TelemetryTrack(
-        tick=ints[:, 0], role=ints[:, 1].astype(np.int8), ref_beacon=ints[:, 2], hops_fwd=ints[:, 3],
-        hops_rev=ints[:, 4], hops_event=ints[:, 5], mode=[m.mode for m in rows],
-        waypoint_b=[list(m.waypoint_b) for m in rows], terms=terms,
+        tick=ints[:, 0],
+        role=ints[:, 1].astype(np.int8),
+        ref_beacon=ints[:, 2],
+        hops_fwd=ints[:, 3],
+        hops_rev=ints[:, 4],
+        hops_event=ints[:, 5],
+        mode=[m.mode for m in rows],
+        waypoint_b=[list(m.waypoint_b) for m in rows],
+        terms=terms,
     )
 
 
@@ -589,7 +600,7 @@ def _sense(rows: list) -> SenseFrames:
     except ValueError:  # frames with fewer rays (a failed sensor): pad with NaN
         prox = np.full((len(rows), n_prox), np.nan)
         for i, m in enumerate(rows):
-            prox[i, :len(m.proximity_m)] = m.proximity_m
+            prox[i, : len(m.proximity_m)] = m.proximity_m
     ticks = np.array([m.tick for m in rows], np.int64)
     n_det = np.array([len(m.detections) for m in rows], np.int64)
     det = np.array([(d.emitter_id, d.range_m) for m in rows for d in m.detections], np.float64).reshape(-1, 2)
@@ -611,7 +622,9 @@ def _packets(rows: list[tuple]) -> Packets:
     return Packets(*(a[:, i] for i in range(6)))
 
 
-def iter_messages(path: str | Path, topics: Callable[[str], bool] | None = None) -> Iterator[tuple[str, int, int, object]]:
+def iter_messages(
+    path: str | Path, topics: Callable[[str], bool] | None = None
+) -> Iterator[tuple[str, int, int, object]]:
     """(topic, log_ns, publish_ns, decoded message) of the JSON channels, for ad-hoc analysis.
 
     Collects into a list first (the walker is callback-driven); for big runs prefer

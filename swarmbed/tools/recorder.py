@@ -74,9 +74,16 @@ SEQ_GAPS_PER_TICK = 64
 # per tick, and at most its budget plus queue of packets (swarmbed.core.radio_params).
 ROBOT_MESSAGES_PER_TICK = {"cmd": 4, "telemetry": 4, "tx": 32}
 ROBOT_KINDS = {"cmd": wire.Kind.CMD, "telemetry": wire.Kind.TELEMETRY, "tx": wire.Kind.TX}
-SERVER_KINDS = {"clock": wire.Kind.CLOCK, "truth": wire.Kind.TRUTH, "events": wire.Kind.EVENT,
-                "control": wire.Kind.CONTROL, "barrier": wire.Kind.BARRIER, "radio/tick": wire.Kind.RADIO_TICK,
-                "sense": wire.Kind.SENSE, "rx": wire.Kind.RX}
+SERVER_KINDS = {
+    "clock": wire.Kind.CLOCK,
+    "truth": wire.Kind.TRUTH,
+    "events": wire.Kind.EVENT,
+    "control": wire.Kind.CONTROL,
+    "barrier": wire.Kind.BARRIER,
+    "radio/tick": wire.Kind.RADIO_TICK,
+    "sense": wire.Kind.SENSE,
+    "rx": wire.Kind.RX,
+}
 _PUBLISH_NS_MAX = (1 << 64) - 1
 
 
@@ -243,7 +250,9 @@ class Recorder:
         self._chunk_ns = round(chunk_s * 1e9)
         self._chunk_ticks = max(1, round(chunk_s / TICK_S))
         self._writer = McapWriter(
-            out, compression=compression, profile=PROFILE,
+            out,
+            compression=compression,
+            profile=PROFILE,
             library=f"swarmbed-recorder/{versions.get('swarmbed', '?')}",
         )
         self._schemas: dict[object, int] = {}
@@ -294,8 +303,9 @@ class Recorder:
             robot = self.stats.robot_keys.get(key)
             self.stats.drop("error", robot)
             if self.stats.dropped["error"] <= 3:
-                log.warning("could not record a message on %s (%d bytes): %s: %s", key, len(payload),
-                            type(exc).__name__, exc)
+                log.warning(
+                    "could not record a message on %s (%d bytes): %s: %s", key, len(payload), type(exc).__name__, exc
+                )
 
     def _on_message(self, key: str, payload: bytes, recv_ns: int, inside: wire.Kind | None) -> None:
         stats = self.stats
@@ -515,8 +525,13 @@ class McapWriter:
         return schema.id
 
     def add_channel(self, topic: str, message_encoding: str, schema_id: int, metadata: dict[str, str]) -> int:
-        ch = records.Channel(id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding,
-                             schema_id=schema_id, metadata=metadata)
+        ch = records.Channel(
+            id=len(self._channels) + 1,
+            topic=topic,
+            message_encoding=message_encoding,
+            schema_id=schema_id,
+            metadata=metadata,
+        )
         self._channels.append(ch)
         self._chunk += _record_bytes(ch)
         return ch.id
@@ -526,7 +541,9 @@ class McapWriter:
         idx = self._index.get(channel_id)
         if idx is None:
             idx = self._index[channel_id] = []
-        head = _MESSAGE_HEAD.pack(OP_MESSAGE, _MESSAGE_HEAD.size - 9 + len(data), channel_id, sequence, log_ns, publish_ns)
+        head = _MESSAGE_HEAD.pack(
+            OP_MESSAGE, _MESSAGE_HEAD.size - 9 + len(data), channel_id, sequence, log_ns, publish_ns
+        )
         idx += (log_ns, len(chunk))  # only once the record packed: the index never points at nothing
         chunk += head
         chunk += data
@@ -549,10 +566,16 @@ class McapWriter:
         data = bytes(self._chunk)
         compressed = self._compress(data)
         start = self._out.tell()
-        chunk_raw = _record_bytes(records.Chunk(
-            compression=self._compression, data=compressed, message_start_time=self._chunk_start,
-            message_end_time=self._chunk_end, uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data),
-        ))
+        chunk_raw = _record_bytes(
+            records.Chunk(
+                compression=self._compression,
+                data=compressed,
+                message_start_time=self._chunk_start,
+                message_end_time=self._chunk_end,
+                uncompressed_crc=zlib.crc32(data),
+                uncompressed_size=len(data),
+            )
+        )
         self._out.write(chunk_raw)
         index_start = self._out.tell()
         offsets: dict[int, int] = {}
@@ -566,11 +589,19 @@ class McapWriter:
             pos += len(head) + len(pairs)
             parts += (head, pairs)
         self._out.write(b"".join(parts))
-        self._chunk_indexes.append(records.ChunkIndex(
-            message_start_time=self._chunk_start, message_end_time=self._chunk_end, chunk_start_offset=start,
-            chunk_length=len(chunk_raw), message_index_offsets=offsets, message_index_length=pos - index_start,
-            compression=self._compression, compressed_size=len(compressed), uncompressed_size=len(data),
-        ))
+        self._chunk_indexes.append(
+            records.ChunkIndex(
+                message_start_time=self._chunk_start,
+                message_end_time=self._chunk_end,
+                chunk_start_offset=start,
+                chunk_length=len(chunk_raw),
+                message_index_offsets=offsets,
+                message_index_length=pos - index_start,
+                compression=self._compression,
+                compressed_size=len(compressed),
+                uncompressed_size=len(data),
+            )
+        )
         if self._first_ns is None or self._chunk_start < self._first_ns:
             self._first_ns = self._chunk_start
         self._last_ns = max(self._last_ns, self._chunk_end)
@@ -587,13 +618,22 @@ class McapWriter:
         groups: list[tuple[int, list]] = [
             (records.Opcode.SCHEMA, self._schemas),
             (records.Opcode.CHANNEL, self._channels),
-            (records.Opcode.STATISTICS, [records.Statistics(
-                message_count=sum(self._counts.values()), schema_count=len(self._schemas),
-                channel_count=len(self._channels), attachment_count=0,
-                metadata_count=len(self._metadata_indexes), chunk_count=len(self._chunk_indexes),
-                message_start_time=self._first_ns or 0, message_end_time=self._last_ns,
-                channel_message_counts=dict(sorted(self._counts.items())),
-            )]),
+            (
+                records.Opcode.STATISTICS,
+                [
+                    records.Statistics(
+                        message_count=sum(self._counts.values()),
+                        schema_count=len(self._schemas),
+                        channel_count=len(self._channels),
+                        attachment_count=0,
+                        metadata_count=len(self._metadata_indexes),
+                        chunk_count=len(self._chunk_indexes),
+                        message_start_time=self._first_ns or 0,
+                        message_end_time=self._last_ns,
+                        channel_message_counts=dict(sorted(self._counts.items())),
+                    )
+                ],
+            ),
             (records.Opcode.CHUNK_INDEX, self._chunk_indexes),
             (records.Opcode.METADATA_INDEX, self._metadata_indexes),
         ]
@@ -601,16 +641,20 @@ class McapWriter:
         offsets = []
         for opcode, group in groups:
             raw = b"".join(_record_bytes(r) for r in group)
-            offsets.append(records.SummaryOffset(group_opcode=opcode, group_start=summary_start + len(summary),
-                                                 group_length=len(raw)))
+            offsets.append(
+                records.SummaryOffset(
+                    group_opcode=opcode, group_start=summary_start + len(summary), group_length=len(raw)
+                )
+            )
             summary += raw
         summary_offset_start = summary_start + len(summary)
         summary += b"".join(_record_bytes(o) for o in offsets)
         crc = zlib.crc32(summary)
         crc = zlib.crc32(struct.pack("<BQQQ", records.Opcode.FOOTER, 20, summary_start, summary_offset_start), crc)
         self._out.write(summary)
-        self._write_record(records.Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
-                                          summary_crc=crc))
+        self._write_record(
+            records.Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc)
+        )
         self._out.write(MCAP_MAGIC)
 
     def _write_record(self, record) -> None:
@@ -656,12 +700,24 @@ def add_arguments(p) -> None:
     from swarmbed.core.shell import add_process_arguments
 
     add_process_arguments(p, out=True)
-    p.add_argument("--compression", choices=("auto", "zstd", "lz4", "none"), default="auto",
-                   help="chunk compression; auto: zstd if the zstandard package is installed, else lz4")
-    p.add_argument("--chunk-s", type=float, default=CHUNK_S,
-                   help="seconds of run per chunk: at most this much is lost to a SIGKILL")
-    p.add_argument("--linger-s", type=float, default=0.5,
-                   help="on SIGTERM, keep recording until the bus has been quiet this long (at most 10x)")
+    p.add_argument(
+        "--compression",
+        choices=("auto", "zstd", "lz4", "none"),
+        default="auto",
+        help="chunk compression; auto: zstd if the zstandard package is installed, else lz4",
+    )
+    p.add_argument(
+        "--chunk-s",
+        type=float,
+        default=CHUNK_S,
+        help="seconds of run per chunk: at most this much is lost to a SIGKILL",
+    )
+    p.add_argument(
+        "--linger-s",
+        type=float,
+        default=0.5,
+        help="on SIGTERM, keep recording until the bus has been quiet this long (at most 10x)",
+    )
 
 
 def run(args) -> int:
@@ -683,8 +739,14 @@ def run(args) -> int:
     f = open(mcap_path, "wb")
     t_wall0 = time.time_ns()
     core = Recorder(
-        f, run=args.run, scenario=scenario, scenario_toml=scenario_toml, versions=versions(),
-        start_ns=t_wall0, chunk_s=args.chunk_s, compression=args.compression,
+        f,
+        run=args.run,
+        scenario=scenario,
+        scenario_toml=scenario_toml,
+        versions=versions(),
+        start_ns=t_wall0,
+        chunk_s=args.chunk_s,
+        compression=args.compression,
     )
     lock = threading.Lock()
     busy_ns = 0  # time spent recording: the recorder's own cost per message
@@ -731,7 +793,11 @@ def run(args) -> int:
         (out_dir / "parts" / "recorder.json").write_text(json.dumps(counters, indent=2) + "\n")
         log.info(
             "finalised %s: %d messages, %d gaps, %d malformed, %.1f MB",
-            mcap_path, total, stats.gaps_total, stats.malformed, stats.bytes_written / 1e6,
+            mcap_path,
+            total,
+            stats.gaps_total,
+            stats.malformed,
+            stats.bytes_written / 1e6,
         )
         try:
             token.undeclare()

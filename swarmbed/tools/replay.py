@@ -126,42 +126,80 @@ def _room(rec, scenario: Scenario) -> None:
     h = room.ceiling_z_m - room.floor_z_m
     segs = np.array(room.segments, np.float64).reshape(-1, 4)
     if len(segs):
-        mid = np.column_stack(((segs[:, 0] + segs[:, 2]) / 2, (segs[:, 1] + segs[:, 3]) / 2,
-                               np.full(len(segs), room.floor_z_m + h / 2)))
+        mid = np.column_stack(
+            ((segs[:, 0] + segs[:, 2]) / 2, (segs[:, 1] + segs[:, 3]) / 2, np.full(len(segs), room.floor_z_m + h / 2))
+        )
         length = np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1])
         yaw = np.arctan2(segs[:, 3] - segs[:, 1], segs[:, 2] - segs[:, 0])
         q = np.column_stack(ms.quaternions_xyzw(np.zeros(len(segs)), np.zeros(len(segs)), yaw))
-        rec.log("world/room/walls", rr.Boxes3D(
-            centers=mid, half_sizes=np.column_stack((length / 2, np.full(len(segs), ms.WALL_THICKNESS_M / 2),
-                                                     np.full(len(segs), h / 2))),
-            quaternions=q, colors=[(150, 150, 165, 90)], fill_mode="solid",
-        ), static=True)
+        rec.log(
+            "world/room/walls",
+            rr.Boxes3D(
+                centers=mid,
+                half_sizes=np.column_stack(
+                    (length / 2, np.full(len(segs), ms.WALL_THICKNESS_M / 2), np.full(len(segs), h / 2))
+                ),
+                quaternions=q,
+                colors=[(150, 150, 165, 90)],
+                fill_mode="solid",
+            ),
+            static=True,
+        )
     x0, y0, x1, y1 = room.bounds
-    rec.log("world/room/floor", rr.Boxes3D(
-        centers=[((x0 + x1) / 2, (y0 + y1) / 2, room.floor_z_m - ms.SLAB_M / 2)],
-        half_sizes=[((x1 - x0) / 2, (y1 - y0) / 2, ms.SLAB_M / 2)], colors=[(210, 210, 210, 60)], fill_mode="solid",
-    ), static=True)
+    rec.log(
+        "world/room/floor",
+        rr.Boxes3D(
+            centers=[((x0 + x1) / 2, (y0 + y1) / 2, room.floor_z_m - ms.SLAB_M / 2)],
+            half_sizes=[((x1 - x0) / 2, (y1 - y0) / 2, ms.SLAB_M / 2)],
+            colors=[(210, 210, 210, 60)],
+            fill_mode="solid",
+        ),
+        static=True,
+    )
     rects = np.array(ms.perch_rects(room), np.float64).reshape(-1, 4)
-    rec.log("world/room/perch_areas", rr.Boxes3D(
-        centers=np.column_stack(((rects[:, 0] + rects[:, 2]) / 2, (rects[:, 1] + rects[:, 3]) / 2,
-                                 np.full(len(rects), room.ceiling_z_m - ms.SLAB_M / 2))),
-        half_sizes=np.column_stack(((rects[:, 2] - rects[:, 0]) / 2, (rects[:, 3] - rects[:, 1]) / 2,
-                                    np.full(len(rects), ms.SLAB_M / 2))),
-        colors=[(50, 200, 80, 60)], fill_mode="solid", labels=["perch"] * len(rects), show_labels=False,
-    ), static=True)
+    rec.log(
+        "world/room/perch_areas",
+        rr.Boxes3D(
+            centers=np.column_stack(
+                (
+                    (rects[:, 0] + rects[:, 2]) / 2,
+                    (rects[:, 1] + rects[:, 3]) / 2,
+                    np.full(len(rects), room.ceiling_z_m - ms.SLAB_M / 2),
+                )
+            ),
+            half_sizes=np.column_stack(
+                ((rects[:, 2] - rects[:, 0]) / 2, (rects[:, 3] - rects[:, 1]) / 2, np.full(len(rects), ms.SLAB_M / 2))
+            ),
+            colors=[(50, 200, 80, 60)],
+            fill_mode="solid",
+            labels=["perch"] * len(rects),
+            show_labels=False,
+        ),
+        static=True,
+    )
     if scenario.targets:
-        rec.log("world/room/targets", rr.Points3D(
-            [(t.x_m, t.y_m, t.z_m) for t in scenario.targets], radii=0.1, colors=[(230, 30, 230)],
-            labels=[t.name or f"target {i}" for i, t in enumerate(scenario.targets)],
-        ), static=True)
+        rec.log(
+            "world/room/targets",
+            rr.Points3D(
+                [(t.x_m, t.y_m, t.z_m) for t in scenario.targets],
+                radii=0.1,
+                colors=[(230, 30, 230)],
+                labels=[t.name or f"target {i}" for i, t in enumerate(scenario.targets)],
+            ),
+            static=True,
+        )
 
 
 def _info(rec, run: RunLog) -> None:
     import rerun as rr
 
     info = run.info
-    lines = [f"# run {run.run}", "", f"scenario **{info.get('scenario_name', '?')}**, seed {run.seed}, "
-             f"clock {info.get('clock', '?')}", ""]
+    lines = [
+        f"# run {run.run}",
+        "",
+        f"scenario **{info.get('scenario_name', '?')}**, seed {run.seed}, clock {info.get('clock', '?')}",
+        "",
+    ]
     lines += [f"- {k.removeprefix('version_')} {v}" for k, v in sorted(info.items()) if k.startswith("version_")]
     if run.truncated:
         lines += ["", "**The log was cut short** (the recorder was killed): " + "; ".join(run.warnings)]
@@ -186,7 +224,10 @@ def _robot(rec, run: RunLog, scenario: Scenario, k: int, radius_m: float, height
         key = np.column_stack((tel.role, tel.hops_fwd, tel.hops_rev))
         change = np.flatnonzero(np.r_[True, np.any(key[1:] != key[:-1], axis=1)])
         roles = [ms.ROLE_NAMES[r] if 0 <= r < len(ms.ROLE_NAMES) else "unknown" for r in tel.role[change]]
-        labels = [f"{k} {role} F{f} R{r}" for role, f, r in zip(roles, tel.hops_fwd[change], tel.hops_rev[change], strict=True)]
+        labels = [
+            f"{k} {role} F{f} R{r}"
+            for role, f, r in zip(roles, tel.hops_fwd[change], tel.hops_rev[change], strict=True)
+        ]
         colors = np.array([_RGBA8.get(role, _UNKNOWN_RGBA8) for role in roles], np.uint8)
         ticks = tel.tick[change]
     else:
@@ -204,7 +245,8 @@ def _robot(rec, run: RunLog, scenario: Scenario, k: int, radius_m: float, height
     color = _RGBA8.get(next((r.role for r in scenario.all_robots if r.id == k), ""), _UNKNOWN_RGBA8)
     rec.log(f"world/trails/{k}", rr.LineStrips3D.from_fields(colors=[color[:3] + (120,)], radii=[0.015]), static=True)
     rr.send_columns(
-        f"world/trails/{k}", _times(tr.tick[sample]),
+        f"world/trails/{k}",
+        _times(tr.tick[sample]),
         rr.LineStrips3D.columns(strips=strips).partition(np.ones(len(sample), np.int64)),
         recording=rec,
     )
@@ -219,8 +261,11 @@ def _robot(rec, run: RunLog, scenario: Scenario, k: int, radius_m: float, height
         near = np.clip(1 - r.reshape(-1) / max(float(np.nanmax(r)), 1e-6), 0, 1)
         cols = np.column_stack((80 + 175 * near, 200 * (1 - near), 80 * (1 - near), np.full(len(near), 160)))
         rr.send_columns(
-            f"{base}/proximity", _times(s.tick[rows]),
-            rr.Arrows3D.columns(vectors=np.nan_to_num(vec), colors=cols.astype(np.uint8)).partition(np.full(len(rows), n)),
+            f"{base}/proximity",
+            _times(s.tick[rows]),
+            rr.Arrows3D.columns(vectors=np.nan_to_num(vec), colors=cols.astype(np.uint8)).partition(
+                np.full(len(rows), n)
+            ),
             recording=rec,
         )
 
@@ -245,8 +290,15 @@ def _lookup(index: dict[int, int], ids: np.ndarray) -> np.ndarray:
     return np.where(ids >= 0, lut[np.clip(ids, 0, None)], -1)
 
 
-def _segments_by_tick(rec, path: str, ticks: np.ndarray, a: np.ndarray, b: np.ndarray, all_ticks: np.ndarray,
-                      colors: np.ndarray | None = None) -> None:
+def _segments_by_tick(
+    rec,
+    path: str,
+    ticks: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    all_ticks: np.ndarray,
+    colors: np.ndarray | None = None,
+) -> None:
     """One LineStrips3D row per tick of `all_ticks` (empty rows clear the previous tick's lines)."""
     import rerun as rr
 
@@ -301,11 +353,17 @@ def _radio(rec, run: RunLog, pos: np.ndarray, index: dict[int, int], every: int)
         palette = np.array([_MEDIUM_RGBA8.get(m, _UNKNOWN_RGBA8) for m in range(max(_MEDIUM_RGBA8) + 2)], np.uint8)
         colors = palette[np.clip(med, 0, len(palette) - 1)]
         rec.log("world/radio/delivered", rr.LineStrips3D.from_fields(radii=[0.006]), static=True)
-        _segments_by_tick(rec, "world/radio/delivered", t, pos[t, snd], pos[t, rcv],
-                          np.arange(0, len(pos), every), colors)
+        _segments_by_tick(
+            rec, "world/radio/delivered", t, pos[t, snd], pos[t, rcv], np.arange(0, len(pos), every), colors
+        )
         drawn = len(t)
-    drops = [(e.tick, k, str(e.detail.get("reason", "?"))) for e in run.events if e.kind == "dropped"
-             for k in e.robots if k in index and 0 <= e.tick < len(pos)]
+    drops = [
+        (e.tick, k, str(e.detail.get("reason", "?")))
+        for e in run.events
+        if e.kind == "dropped"
+        for k in e.robots
+        if k in index and 0 <= e.tick < len(pos)
+    ]
     if drops:
         drops.sort()
         ticks = np.array([d[0] for d in drops], np.int64)
@@ -317,7 +375,8 @@ def _radio(rec, run: RunLog, pos: np.ndarray, index: dict[int, int], every: int)
         n = np.concatenate((counts, np.zeros(len(clear), np.int64)))
         order = np.argsort(all_t)  # the marks are in tick order already; the clearing rows hold none
         rr.send_columns(
-            "world/radio/dropped", _times(all_t[order]),
+            "world/radio/dropped",
+            _times(all_t[order]),
             rr.Points3D.columns(positions=xyz, labels=[d[2] for d in drops]).partition(n[order]),
             recording=rec,
         )
@@ -357,8 +416,10 @@ def _events(rec, run: RunLog) -> None:
     if not run.events:
         return
     ticks = np.array([max(e.tick, 0) for e in run.events], np.int64)
-    text = [f"[{e.source}] {e.kind} robots={list(e.robots)} "
-            + " ".join(f"{k}={v}" for k, v in sorted(e.detail.items())) for e in run.events]
+    text = [
+        f"[{e.source}] {e.kind} robots={list(e.robots)} " + " ".join(f"{k}={v}" for k, v in sorted(e.detail.items()))
+        for e in run.events
+    ]
     level = [_LEVEL.get(e.kind, "INFO") for e in run.events]
     rr.send_columns("events", _times(ticks), rr.TextLog.columns(text=text, level=level), recording=rec)
 
@@ -375,9 +436,12 @@ def blueprint(scenario: Scenario):
             rrb.Horizontal(
                 rrb.Spatial3DView(name="3-D", origin="world"),
                 rrb.Spatial3DView(
-                    name="top view", origin="world",
+                    name="top view",
+                    origin="world",
                     contents=["+ world/**", "- world/room/perch_areas", "- world/robots/*/proximity"],
-                    eye_controls=rrb.EyeControls3D(position=(cx, cy, top_z), look_target=(cx, cy, 0.0), eye_up=(0, 1, 0)),
+                    eye_controls=rrb.EyeControls3D(
+                        position=(cx, cy, top_z), look_target=(cx, cy, 0.0), eye_up=(0, 1, 0)
+                    ),
                 ),
                 column_shares=[3, 2],
             ),
@@ -385,7 +449,9 @@ def blueprint(scenario: Scenario):
                 rrb.TimeSeriesView(name="altitude (m)", origin="plots/altitude"),
                 rrb.TimeSeriesView(name="battery", origin="plots/battery"),
                 rrb.TimeSeriesView(name="controller terms", origin="plots/terms"),
-                rrb.Tabs(rrb.TextLogView(name="events", origin="events"), rrb.TextDocumentView(name="run", origin="run")),
+                rrb.Tabs(
+                    rrb.TextLogView(name="events", origin="events"), rrb.TextDocumentView(name="run", origin="run")
+                ),
             ),
             row_shares=[3, 2],
         ),
@@ -394,8 +460,9 @@ def blueprint(scenario: Scenario):
     )
 
 
-def replay(mcap_path: str | Path, rrd_path: str | Path | None = None, *, spawn: bool = False,
-           every: int = 1) -> ReplayStats:
+def replay(
+    mcap_path: str | Path, rrd_path: str | Path | None = None, *, spawn: bool = False, every: int = 1
+) -> ReplayStats:
     """Read `mcap_path` and write `rrd_path` (or stream to a spawned viewer)."""
     import rerun as rr
 
@@ -426,10 +493,17 @@ def has_display() -> bool:
 def add_arguments(p) -> None:
     p.add_argument("mcap", help="a run's run.mcap (or the run folder)")
     p.add_argument("-o", "--output", default=None, help="write this .rrd instead of opening the viewer")
-    p.add_argument("--every", type=int, default=1,
-                   help="draw the sensor layers (IR links, rays, packets) every N ticks: smaller .rrd for big swarms")
-    p.add_argument("--web", action="store_true",
-                   help="serve the recording in Rerun's web viewer and print the URL to open (until Ctrl-C)")
+    p.add_argument(
+        "--every",
+        type=int,
+        default=1,
+        help="draw the sensor layers (IR links, rays, packets) every N ticks: smaller .rrd for big swarms",
+    )
+    p.add_argument(
+        "--web",
+        action="store_true",
+        help="serve the recording in Rerun's web viewer and print the URL to open (until Ctrl-C)",
+    )
     from swarmbed.tools import webview
 
     webview.add_arguments(p)
@@ -451,7 +525,8 @@ def run(args) -> int:
     print(
         f"{path} → {where}: {stats.robots} robots, {stats.ticks} ticks, {stats.pose_frames} poses, "
         f"{stats.ir_links} IR links, {stats.packets_drawn} packets, {stats.events} events "
-        f"(read {stats.read_s:.1f} s, built {stats.build_s:.1f} s)", flush=True,
+        f"(read {stats.read_s:.1f} s, built {stats.build_s:.1f} s)",
+        flush=True,
     )
     if args.web:
         from swarmbed.tools import webview
@@ -539,8 +614,12 @@ class LiveView:
         self.rec.set_time("tick", sequence=msg.tick)
         self.rec.set_time("sim_time", duration=msg.sim_time_s)
         for r in msg.robots:
-            self.rec.log(f"world/robots/{r.robot_id}", rr.Transform3D(
-                translation=(r.x_m, r.y_m, r.z_m), quaternion=ms.quaternion_xyzw(r.roll_rad, r.pitch_rad, r.yaw_rad)))
+            self.rec.log(
+                f"world/robots/{r.robot_id}",
+                rr.Transform3D(
+                    translation=(r.x_m, r.y_m, r.z_m), quaternion=ms.quaternion_xyzw(r.roll_rad, r.pitch_rad, r.yaw_rad)
+                ),
+            )
         self.frames += 1
 
     def on_telemetry(self, msg) -> None:
@@ -550,8 +629,12 @@ class LiveView:
         if self._roles.get(msg.robot_id) != role:
             self._roles[msg.robot_id] = role
             self.rec.set_time("tick", sequence=msg.tick)
-            self.rec.log(f"world/robots/{msg.robot_id}/body",
-                         rr.Cylinders3D.from_fields(colors=[_RGBA8.get(role, _UNKNOWN_RGBA8)], labels=[f"{msg.robot_id} {role}"]))
+            self.rec.log(
+                f"world/robots/{msg.robot_id}/body",
+                rr.Cylinders3D.from_fields(
+                    colors=[_RGBA8.get(role, _UNKNOWN_RGBA8)], labels=[f"{msg.robot_id} {role}"]
+                ),
+            )
 
     def on_event(self, msg) -> None:
         import rerun as rr
@@ -568,7 +651,9 @@ class LiveView:
             for user in ("viewer", "recorder"):
                 secret = Path(rd.secret(user))
                 if secret.exists():
-                    view._session = session = bus.open_session(connect or _endpoints(rd), credentials.load_secret(secret))
+                    view._session = session = bus.open_session(
+                        connect or _endpoints(rd), credentials.load_secret(secret)
+                    )
                     break
             if session is None:
                 log.warning("--view: no session to read the run from")
@@ -581,6 +666,7 @@ class LiveView:
                         view.offer(fn, wire.decode(payload, expected))
                     except Exception as exc:  # a bad frame costs a frame, never the run
                         log.debug("live view: %s", exc)
+
                 return cb
 
             view._subs = [
@@ -618,8 +704,9 @@ class LiveView:
             pass
 
 
-def stream_live(rd, session=None, *, url: str | None = None, connect: list[str] | None = None,
-                attach: bool = True) -> LiveView | None:
+def stream_live(
+    rd, session=None, *, url: str | None = None, connect: list[str] | None = None, attach: bool = True
+) -> LiveView | None:
     """Stream the live run in run folder `rd` to a Rerun viewer; None (and a warning) if none is reachable.
 
     With a display and no viewer listening, a viewer is spawned. It opens its own
@@ -646,8 +733,12 @@ def stream_live(rd, session=None, *, url: str | None = None, connect: list[str] 
             rec.spawn(default_blueprint=bp)
         else:
             # a warning: the user asked for a view and gets none, so say it where it is seen
-            log.warning("--view: no Rerun viewer at %s and no display: not streaming (start `rerun` first, "
-                        "or `swarmbed replay %s` afterwards)", url, Path(rd.path) / "run.mcap")
+            log.warning(
+                "--view: no Rerun viewer at %s and no display: not streaming (start `rerun` first, "
+                "or `swarmbed replay %s` afterwards)",
+                url,
+                Path(rd.path) / "run.mcap",
+            )
             return None
         keys = wire.Keys(rd.run)
         view = LiveView(rec, scenario, keys)
@@ -655,9 +746,16 @@ def stream_live(rd, session=None, *, url: str | None = None, connect: list[str] 
         _room(rec, scenario)
         air = scenario.world.airframe
         for r in scenario.all_robots:
-            rec.log(f"world/robots/{r.id}/body", rr.Cylinders3D(
-                lengths=[air.height_m], radii=[air.radius_m], colors=[_RGBA8.get(r.role, _UNKNOWN_RGBA8)],
-                labels=[f"{r.id} {r.role}"], fill_mode="solid"))
+            rec.log(
+                f"world/robots/{r.id}/body",
+                rr.Cylinders3D(
+                    lengths=[air.height_m],
+                    radii=[air.radius_m],
+                    colors=[_RGBA8.get(r.role, _UNKNOWN_RGBA8)],
+                    labels=[f"{r.id} {r.role}"],
+                    fill_mode="solid",
+                ),
+            )
         view.url = url
         return view.attach(rd, session, connect=connect) if attach else view
     except Exception as exc:

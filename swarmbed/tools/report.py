@@ -79,7 +79,10 @@ class RunFacts:
 def load_run(path: Path) -> RunFacts:
     run = read_run(path / "run.mcap")
     if run.truncated:
-        print(f"warning: {path}/run.mcap is cut short ({'; '.join(run.warnings)}); reporting what it holds", file=sys.stderr)
+        print(
+            f"warning: {path}/run.mcap is cut short ({'; '.join(run.warnings)}); reporting what it holds",
+            file=sys.stderr,
+        )
     return RunFacts(path, run, run.scenario())
 
 
@@ -164,8 +167,12 @@ def swarm_metrics(f: RunFacts) -> dict:
         "collisions": len(crash_events),
         "target_detection_s": detections,
         "first_detection_s": detections[0] if detections else None,
-        "lattice": None if lattice is None else {
-            "psi4": lattice.psi4, "spacing_m": lattice.spacing_m, "spacing_cv": lattice.spacing_cv,
+        "lattice": None
+        if lattice is None
+        else {
+            "psi4": lattice.psi4,
+            "spacing_m": lattice.spacing_m,
+            "spacing_cv": lattice.spacing_cv,
             "score": lattice.score,
         },
     }
@@ -246,8 +253,14 @@ def plot_coverage(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]], out: P
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for label, runs in curves.items():
         for i, (t, c) in enumerate(runs):
-            ax.plot(t, 100 * c, lw=1.2, alpha=0.9, label=label if i == 0 else None,
-                    color=f"C{list(curves).index(label) % 10}")
+            ax.plot(
+                t,
+                100 * c,
+                lw=1.2,
+                alpha=0.9,
+                label=label if i == 0 else None,
+                color=f"C{list(curves).index(label) % 10}",
+            )
     ax.axhline(90, ls=":", color="0.5")
     ax.axhline(50, ls=":", color="0.7")
     ax.set_xlabel("simulated time (s)")
@@ -282,7 +295,7 @@ def plot_network(f: RunFacts, out: Path, name: str = "network.png") -> Path:
     walls = as_segments(sc.room.segments)
     for i in range(len(ids)):
         for j in range(i + 1, len(ids)):
-            if np.linalg.norm(pts[i] - pts[j]) < link and line_of_sight(pts[i:i + 1], pts[j:j + 1], walls)[0]:
+            if np.linalg.norm(pts[i] - pts[j]) < link and line_of_sight(pts[i : i + 1], pts[j : j + 1], walls)[0]:
                 ax.plot(pts[[i, j], 0], pts[[i, j], 1], color="tab:blue", lw=0.6, alpha=0.5)
     for k, (x, y) in zip(ids, pts, strict=True):
         tele = f.log.telemetry.get(k)
@@ -290,15 +303,22 @@ def plot_network(f: RunFacts, out: Path, name: str = "network.png") -> Path:
         rev = int(tele.hops_rev[-1]) if tele is not None and len(tele) else -1
         base = sc.base is not None and k == sc.base.id
         ax.plot(x, y, "s" if base else "o", color="tab:red" if base else "tab:blue", ms=8)
-        ax.annotate(f"{k}  F{fwd if fwd > 0 else '–'} R{rev if rev > 0 else '–'}", (x, y), fontsize=7,
-                    xytext=(4, 4), textcoords="offset points")
+        ax.annotate(
+            f"{k}  F{fwd if fwd > 0 else '–'} R{rev if rev > 0 else '–'}",
+            (x, y),
+            fontsize=7,
+            xytext=(4, 4),
+            textcoords="offset points",
+        )
     for tgt in sc.targets:
         ax.plot(tgt.x_m, tgt.y_m, "*", color="gold", ms=14, mec="k")
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"{sc.name}: beacon network at the end\n"
-                 "(F/R: forwards/reverse hop counts, –: none, e.g. past RH_MAX; green: covered)")
+    ax.set_title(
+        f"{sc.name}: beacon network at the end\n"
+        "(F/R: forwards/reverse hop counts, –: none, e.g. past RH_MAX; green: covered)"
+    )
     fig.tight_layout()
     path = out / name
     fig.savefig(path, dpi=130)
@@ -356,10 +376,18 @@ def report(root: Path, plots: bool = True) -> dict:
     for label, paths in groups.items():
         facts = [load_run(p) for p in paths]
         sc = facts[0].scenario
-        g: dict = {"scenario": sc.name, "runs": [str(p) for p in paths], "robots": len(sc.robot_ids),
-                   "launch_interval_s": sc.agent.swarm.launch_interval_s, "clock": sc.clock}
-        md += [f"## {label if label != '.' else sc.name}: {len(paths)} run(s) of `{sc.name}`, "
-               f"{len(sc.robot_ids)} robots, {sc.clock}", ""]
+        g: dict = {
+            "scenario": sc.name,
+            "runs": [str(p) for p in paths],
+            "robots": len(sc.robot_ids),
+            "launch_interval_s": sc.agent.swarm.launch_interval_s,
+            "clock": sc.clock,
+        }
+        md += [
+            f"## {label if label != '.' else sc.name}: {len(paths)} run(s) of `{sc.name}`, "
+            f"{len(sc.robot_ids)} robots, {sc.clock}",
+            "",
+        ]
         if is_paper_experiment(sc):
             trials = [t for t in (explorer_trial(f) for f in facts) if t is not None]
             pm = paper_metrics.metrics(trials, sc.success.attach_tolerance_m)
@@ -398,18 +426,32 @@ def report(root: Path, plots: bool = True) -> dict:
                 curves.setdefault(label if label != "." else sc.name, []).append((t, now))
         if per_run:
             g["swarm_runs"] = per_run
-            keys = ["coverage_final_frac", "coverage_max_frac", "area_seen_frac", "time_to_50_s", "time_to_90_s",
-                    "beacons_placed", "redeployments", "explorer_flights", "flight_time_total_s", "energy_total_j",
-                    "collisions", "first_detection_s"]
+            keys = [
+                "coverage_final_frac",
+                "coverage_max_frac",
+                "area_seen_frac",
+                "time_to_50_s",
+                "time_to_90_s",
+                "beacons_placed",
+                "redeployments",
+                "explorer_flights",
+                "flight_time_total_s",
+                "energy_total_j",
+                "collisions",
+                "first_detection_s",
+            ]
             for k in keys:
                 g[f"{k}_mean"] = _mean([r[k] for r in per_run])
             md += ["| figure | mean over runs |", "|---|---|"]
             md += [f"| {k} | {g[f'{k}_mean']:.3g} |" if g[f"{k}_mean"] is not None else f"| {k} | — |" for k in keys]
             lat = per_run[-1].get("lattice")
             if lat:
-                md += ["", f"Square-lattice score of the final network: ψ4 = {lat['psi4']:.2f}, spacing "
-                       f"{lat['spacing_m']:.2f} m (cv {lat['spacing_cv']:.2f}), score {lat['score']:.2f} "
-                       "(1 = a perfect square lattice, random points < 0.5)."]
+                md += [
+                    "",
+                    f"Square-lattice score of the final network: ψ4 = {lat['psi4']:.2f}, spacing "
+                    f"{lat['spacing_m']:.2f} m (cv {lat['spacing_cv']:.2f}), score {lat['score']:.2f} "
+                    "(1 = a perfect square lattice, random points < 0.5).",
+                ]
             md.append("")
             if plots:
                 name = "network.png" if label == "." else f"network_{label.replace('/', '_')}.png"

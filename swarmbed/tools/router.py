@@ -230,9 +230,19 @@ def cmd_size_limit_bytes() -> int:
     """Largest encoded Cmd (widest ids, ticks, counts) with the largest telemetry it may carry
     inside (`Cmd.telemetry`, `TELEMETRY_LIMIT_BYTES`), plus slack."""
     big = 2**64 - 1
-    widest = wire.Cmd(robot_id=big, tick=big, pitch_rad=1e300, roll_rad=1e300, yaw_rad=1e300, thrust_frac=1e300,
-                      flags=big, n_tx=big, telemetry=bytes(TELEMETRY_LIMIT_BYTES))
+    widest = wire.Cmd(
+        robot_id=big,
+        tick=big,
+        pitch_rad=1e300,
+        roll_rad=1e300,
+        yaw_rad=1e300,
+        thrust_frac=1e300,
+        flags=big,
+        n_tx=big,
+        telemetry=bytes(TELEMETRY_LIMIT_BYTES),
+    )
     return len(wire.encode(widest, seq=2**32 - 1)) + LPF_SLACK_BYTES
+
 
 # Zenoh's downsampling interceptor does not fit a robot's keys, and swarmbed does not use it:
 # it drops any put closer than 1/freq to the last one passed on its key, and Zenoh batches a
@@ -335,21 +345,34 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", required=True, help="the run's resolved scenario.toml")
     p.add_argument("--run", required=True, help="the run's name: the <run> of every key expression")
     p.add_argument("--credentials", required=True, help="the run's OUT/credentials.json (user -> password)")
-    p.add_argument("--listen", default=bus.DEFAULT_ENDPOINT, metavar="ENDPOINT", help="where to listen (default %(default)s)")
     p.add_argument(
-        "--connect", action="append", default=[], metavar="ENDPOINT",
+        "--listen", default=bus.DEFAULT_ENDPOINT, metavar="ENDPOINT", help="where to listen (default %(default)s)"
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
         help="another router of the run to mesh with (repeatable)",
     )
     p.add_argument(
-        "--index", type=int, default=None,
+        "--index",
+        type=int,
+        default=None,
         help=f"this router's place in a mesh, 0..{MAX_MESH_ROUTERS - 1}, unique per router "
         "(default: the number of --connect routers, unique when each connects to those before it)",
     )
-    p.add_argument("--config-out", metavar="FILE", help="also write the generated config here (usable as `zenohd -c FILE`)")
-    p.add_argument("--dictionary", metavar="FILE", default=None,
-                   help="where to write Zenoh's user:password dictionary (default: beside --credentials); "
-                        "with --credentials /dev/fd/N (the launcher's pipe) it is removed once the router "
-                        "has read it, and --config-out leaves the passwords out")
+    p.add_argument(
+        "--config-out", metavar="FILE", help="also write the generated config here (usable as `zenohd -c FILE`)"
+    )
+    p.add_argument(
+        "--dictionary",
+        metavar="FILE",
+        default=None,
+        help="where to write Zenoh's user:password dictionary (default: beside --credentials); "
+        "with --credentials /dev/fd/N (the launcher's pipe) it is removed once the router "
+        "has read it, and --config-out leaves the passwords out",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -370,9 +393,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         dictionary_path = Path(args.credentials).resolve().parent / DICTIONARY_FILE
     dictionary = write_dictionary(dictionary_path, creds)
-    cfg = router_config(
-        scenario, args.run, creds, dictionary, listen=args.listen, connect=args.connect, index=index
-    )
+    cfg = router_config(scenario, args.run, creds, dictionary, listen=args.listen, connect=args.connect, index=index)
     if args.config_out:
         written = redacted(cfg) if piped else cfg
         credentials.write_private(Path(args.config_out), json.dumps(written, indent=2) + "\n")
@@ -407,9 +428,12 @@ def _wait_for_peers(session, n: int, stop: shutdown.Stop) -> None:
     deadline = time.monotonic() + CONNECT_WAIT_S
     while len(list(session.info.routers_zid())) < n:
         if time.monotonic() > deadline:
-            print(f"swarmbed router: warning: not all of {n} peer router(s) connected after "
-                  f"{CONNECT_WAIT_S:g} s; still trying (are they up, and is each router's --index unique?)",
-                  file=sys.stderr, flush=True)
+            print(
+                f"swarmbed router: warning: not all of {n} peer router(s) connected after "
+                f"{CONNECT_WAIT_S:g} s; still trying (are they up, and is each router's --index unique?)",
+                file=sys.stderr,
+                flush=True,
+            )
             return
         if stop.wait(0.05):
             return

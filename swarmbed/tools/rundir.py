@@ -40,10 +40,21 @@ log = logging.getLogger("swarmbed.tools.rundir")
 # earlier run leaves and `prepare()` removes before the next (scenario.toml, run.json and
 # credentials.json it writes anew). report.py's plots and replay's default -o are here too.
 OUTPUTS = (
-    "run.mcap", "summary.json", "zenoh-router.json5", "zenoh-users.txt", "compose.yaml",
-    "parts/*.json", "logs/*.log", "secrets/*.json",
+    "run.mcap",
+    "summary.json",
+    "zenoh-router.json5",
+    "zenoh-users.txt",
+    "compose.yaml",
+    "parts/*.json",
+    "logs/*.log",
+    "secrets/*.json",
     "run.rrd",  # swarmbed replay
-    "metrics.json", "report.md", "fig6_trajectories.png", "coverage.png", "network.png", "network_*.png",
+    "metrics.json",
+    "report.md",
+    "fig6_trajectories.png",
+    "coverage.png",
+    "network.png",
+    "network_*.png",
     "sweep_energy.png",  # swarmbed report
 )
 
@@ -99,8 +110,14 @@ def new_run_name() -> str:
     return "r" + _secrets.token_hex(4)
 
 
-def prepare(scenario: Scenario, out_dir: str | Path, run_name: str | None = None, *,
-            creds: dict[str, str] | None = None, on_disk: tuple[str, ...] | None = None) -> RunDir:
+def prepare(
+    scenario: Scenario,
+    out_dir: str | Path,
+    run_name: str | None = None,
+    *,
+    creds: dict[str, str] | None = None,
+    on_disk: tuple[str, ...] | None = None,
+) -> RunDir:
     """Write the resolved scenario, run.json and fresh credentials into `out_dir`, after
     removing what an earlier run left there (`remove_outputs`).
 
@@ -112,16 +129,25 @@ def prepare(scenario: Scenario, out_dir: str | Path, run_name: str | None = None
     path.mkdir(parents=True, exist_ok=True)
     removed = remove_outputs(path)
     if removed:
-        log.warning("%s held an earlier run: replaced (removed %d of its files: %s)", path, len(removed),
-                    ", ".join(str(p.relative_to(path)) for p in removed[:4]) + (", ..." if len(removed) > 4 else ""))
+        log.warning(
+            "%s held an earlier run: replaced (removed %d of its files: %s)",
+            path,
+            len(removed),
+            ", ".join(str(p.relative_to(path)) for p in removed[:4]) + (", ..." if len(removed) > 4 else ""),
+        )
     for sub in ("parts", "logs"):
         (path / sub).mkdir(exist_ok=True)
     rd = RunDir(path, run_name or new_run_name())
     rd.scenario.write_text(scenario.to_toml())
     (path / "run.json").write_text(
         json.dumps(
-            {"run": rd.run, "scenario": scenario.name, "clock": scenario.clock, "seed": scenario.seed,
-             "created_unix_s": time.time()},
+            {
+                "run": rd.run,
+                "scenario": scenario.name,
+                "clock": scenario.clock,
+                "seed": scenario.seed,
+                "created_unix_s": time.time(),
+            },
             indent=2,
         )
         + "\n"

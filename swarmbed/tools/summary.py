@@ -67,9 +67,7 @@ def judge(run, scenario: Scenario) -> tuple[bool, dict[str, bool], dict]:
         from swarmbed.tools.coverage import CoverageMap
 
         cmap = CoverageMap(scenario.room, crit.coverage_radius_m)
-        beacons = [
-            (r["x_m"], r["y_m"]) for r in robots.values() if r["state"] == "perched" or r["role"] == "base"
-        ]
+        beacons = [(r["x_m"], r["y_m"]) for r in robots.values() if r["state"] == "perched" or r["role"] == "base"]
         frac = float(cmap.fraction(np.asarray(beacons).reshape(-1, 2))) if beacons else 0.0
         metrics["coverage_final_frac"] = round(frac, 4)
         if crit.coverage_min_frac is not None:
@@ -102,25 +100,41 @@ def fault_report(run, scenario: Scenario) -> dict:
                 restarted[str(k)] = restarted.get(str(k), 0) + 1
     radius_m = scenario.agent.swarm.beacon_spacing_m / 2
     holes = lost_beacons(run, scenario, lost)
-    perches = [(e.sim_time_s, e.robots[0], float(e.detail["x_m"]), float(e.detail["y_m"]))
-               for e in events if e.kind == "perched" and e.robots and "x_m" in e.detail]
+    perches = [
+        (e.sim_time_s, e.robots[0], float(e.detail["x_m"]), float(e.detail["y_m"]))
+        for e in events
+        if e.kind == "perched" and e.robots and "x_m" in e.detail
+    ]
     refills = refilled(holes, perches, radius_m)
     times = [r["time_to_refill_s"] for r in refills if r["time_to_refill_s"] is not None]
     return {
         "faults": [
-            {"tick": e.tick, "sim_time_s": round(e.sim_time_s, 3), "source": e.source, "robots": list(e.robots), **e.detail}
-            for e in events if e.kind == "fault"
+            {
+                "tick": e.tick,
+                "sim_time_s": round(e.sim_time_s, 3),
+                "source": e.source,
+                "robots": list(e.robots),
+                **e.detail,
+            }
+            for e in events
+            if e.kind == "fault"
         ],
         "faults_injected": {"total": len(injected), "by_kind": dict(sorted(by_kind.items()))},
         "robots_lost_events": [
-            {"tick": e.tick, "sim_time_s": round(e.sim_time_s, 3), "robots": list(e.robots), "reason": e.detail.get("reason", "")}
+            {
+                "tick": e.tick,
+                "sim_time_s": round(e.sim_time_s, 3),
+                "robots": list(e.robots),
+                "reason": e.detail.get("reason", ""),
+            }
             for e in lost
         ],
         "robots_restarted": restarted,
         "holes": refills,
         "holes_refilled": sum(r["refilled_by"] is not None for r in refills),
         "time_to_refill_s": {"mean": round(float(np.mean(times)), 3), "max": round(float(np.max(times)), 3)}
-        if times else None,
+        if times
+        else None,
         "refill_radius_m": radius_m,
         "controller_failed": sorted({int(k) for e in events if e.kind == "controller_failed" for k in e.robots}),
     }
@@ -140,8 +154,14 @@ def lost_beacons(run, scenario: Scenario, lost_events) -> list[dict]:
                 continue
             i = before[-1]
             if tr.state[i] == wire.RobotState.PERCHED or k == base:
-                out.append({"robot": int(k), "lost_s": round(float(e.sim_time_s), 3),
-                            "x_m": round(float(tr.x_m[i]), 3), "y_m": round(float(tr.y_m[i]), 3)})
+                out.append(
+                    {
+                        "robot": int(k),
+                        "lost_s": round(float(e.sim_time_s), 3),
+                        "x_m": round(float(tr.x_m[i]), 3),
+                        "y_m": round(float(tr.y_m[i]), 3),
+                    }
+                )
     return out
 
 
@@ -274,9 +294,11 @@ def write_summary(
                 summary["ticks"] = int(max(run.clock_tick))
                 summary["sim_time_s"] = round(summary["ticks"] / 50.0, 3)
                 summary["digest"] = digest
-                summary["from_log"] = {"why": "the world wrote no counters (it died)", "truth_frames": frames,
-                                       "digest": "from the log's truth frames" if digest else
-                                       "none: the log misses truth frames"}
+                summary["from_log"] = {
+                    "why": "the world wrote no counters (it died)",
+                    "truth_frames": frames,
+                    "digest": "from the log's truth frames" if digest else "none: the log misses truth frames",
+                }
         except Exception as exc:  # a broken log is reported, not hidden
             log.exception("could not read %s", rd.mcap)
             summary["log_error"] = f"{type(exc).__name__}: {exc}"
@@ -288,8 +310,9 @@ def write_summary(
     if radio.get("robots_untrusted"):
         summary["deterministic"] = False  # the radio stopped waiting for a robot's claimed packets
     # a run whose log lost the servers' record is not a success: what happened is not all known
-    summary["success"] = bool(success and not failure and not interrupted and world.get("ticks", 0) > 0
-                              and summary["log"]["complete"])
+    summary["success"] = bool(
+        success and not failure and not interrupted and world.get("ticks", 0) > 0 and summary["log"]["complete"]
+    )
     summary["criteria"] = checks
     summary["metrics"] = metrics
     summary["timing"] = {
@@ -303,8 +326,15 @@ def write_summary(
         "radio": radio.get("counters", {}),
         "recorder": {
             k: recorder.get(k)
-            for k in ("messages_total", "gaps_total", "malformed", "dropped", "dropped_total", "chunks",
-                      "bytes_written")
+            for k in (
+                "messages_total",
+                "gaps_total",
+                "malformed",
+                "dropped",
+                "dropped_total",
+                "chunks",
+                "bytes_written",
+            )
             if k in recorder
         },
     }

@@ -45,13 +45,27 @@ STOP_TIMEOUT_S = 10.0
 
 def add_arguments(p, prefix: str = "") -> None:
     """--port, --grpc-port, --bind (with `prefix`: --web-port, ... for `swarmbed run`)."""
-    p.add_argument(f"--{prefix}port", type=int, default=None, metavar="P",
-                   help=f"the web viewer's HTTP port (default {DEFAULT_WEB_PORT}, or a free one if taken; 0: a free one)")
-    p.add_argument(f"--{prefix}grpc-port", type=int, default=None, metavar="G",
-                   help=f"the gRPC port the page reads the data from (default {DEFAULT_GRPC_PORT}, or a free one)")
-    p.add_argument(f"--{prefix}bind", default="127.0.0.1", metavar="ADDR",
-                   help="the address to serve on (default 127.0.0.1: this machine only; reach it from "
-                        "another one with an SSH tunnel; 0.0.0.0 opens it to the network)")
+    p.add_argument(
+        f"--{prefix}port",
+        type=int,
+        default=None,
+        metavar="P",
+        help=f"the web viewer's HTTP port (default {DEFAULT_WEB_PORT}, or a free one if taken; 0: a free one)",
+    )
+    p.add_argument(
+        f"--{prefix}grpc-port",
+        type=int,
+        default=None,
+        metavar="G",
+        help=f"the gRPC port the page reads the data from (default {DEFAULT_GRPC_PORT}, or a free one)",
+    )
+    p.add_argument(
+        f"--{prefix}bind",
+        default="127.0.0.1",
+        metavar="ADDR",
+        help="the address to serve on (default 127.0.0.1: this machine only; reach it from "
+        "another one with an SSH tunnel; 0.0.0.0 opens it to the network)",
+    )
 
 
 def rerun_binary() -> Path:
@@ -63,8 +77,10 @@ def rerun_binary() -> Path:
 
     path = Path(rerun_cli.__file__).with_name("rerun")
     if not path.exists():
-        raise UserError(f"{path}: rerun-sdk's viewer binary is missing; reinstall rerun-sdk "
-                        "(pip install -c constraints.txt --force-reinstall rerun-sdk)")
+        raise UserError(
+            f"{path}: rerun-sdk's viewer binary is missing; reinstall rerun-sdk "
+            "(pip install -c constraints.txt --force-reinstall rerun-sdk)"
+        )
     return path
 
 
@@ -113,8 +129,10 @@ def choose_port(addr: str, wanted: int | None, default: int, what: str, avoid: i
     if not 0 < wanted < 65536:
         raise UserError(f"{what} {wanted}: expected a TCP port, 1-65535 (or 0 for a free one)")
     if not _can_bind(addr, wanted):
-        raise UserError(f"{what} {wanted}: the port is in use on {addr} (or the address is not this "
-                        f"machine's); pick another, or 0 for a free one")
+        raise UserError(
+            f"{what} {wanted}: the port is in use on {addr} (or the address is not this "
+            f"machine's); pick another, or 0 for a free one"
+        )
     return wanted
 
 
@@ -166,10 +184,13 @@ class WebViewer:
             lines.append(
                 f"  from another machine: ssh -N -L {self.web_port}:127.0.0.1:{self.web_port} "
                 f"-L {self.grpc_port}:127.0.0.1:{self.grpc_port} USER@{socket.gethostname()}, "
-                "then open the same URL there")
+                "then open the same URL there"
+            )
         else:
-            lines.append(f"  served on {self.bind}, ports {self.web_port} and {self.grpc_port}: "
-                         "anyone who can reach this machine can watch (--bind 127.0.0.1 and an SSH tunnel keep it private)")
+            lines.append(
+                f"  served on {self.bind}, ports {self.web_port} and {self.grpc_port}: "
+                "anyone who can reach this machine can watch (--bind 127.0.0.1 and an SSH tunnel keep it private)"
+            )
         lines.append("  Ctrl-C stops it")
         return "\n".join(lines)
 
@@ -193,10 +214,13 @@ class WebViewer:
         pending = [self.web_port, self.grpc_port]
         while pending:
             if not self.alive:
-                raise UserError(f"the web viewer (rerun --serve-web) exited {self.popen.returncode}:\n{self.log_tail()}")
+                raise UserError(
+                    f"the web viewer (rerun --serve-web) exited {self.popen.returncode}:\n{self.log_tail()}"
+                )
             if time.monotonic() > deadline:
-                raise UserError(f"the web viewer did not listen on port {pending[0]} within {timeout_s:.0f} s:\n"
-                                f"{self.log_tail()}")
+                raise UserError(
+                    f"the web viewer did not listen on port {pending[0]} within {timeout_s:.0f} s:\n{self.log_tail()}"
+                )
             try:
                 with socket.create_connection((self.probe_host, pending[0]), timeout=0.5):
                     pending.pop(0)
@@ -205,6 +229,7 @@ class WebViewer:
 
     def serve_until_interrupted(self) -> int | None:
         """Block until Ctrl-C or SIGTERM (then None), or until the server exits by itself (its code)."""
+
         def interrupt(_signum, _frame):
             raise KeyboardInterrupt
 
@@ -243,8 +268,14 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
-def start(rrd: str | Path | None = None, *, bind: str = "127.0.0.1", web_port: int | None = None,
-          grpc_port: int | None = None, ready_timeout_s: float = READY_TIMEOUT_S) -> WebViewer:
+def start(
+    rrd: str | Path | None = None,
+    *,
+    bind: str = "127.0.0.1",
+    web_port: int | None = None,
+    grpc_port: int | None = None,
+    ready_timeout_s: float = READY_TIMEOUT_S,
+) -> WebViewer:
     """Serve `rrd` (or, with None, what SDKs stream into the proxy) in the web viewer; returns
     once both ports listen. Stop it with `stop()` (or use it as a context manager)."""
     bind = bind.strip() or "127.0.0.1"
@@ -260,8 +291,12 @@ def start(rrd: str | Path | None = None, *, bind: str = "127.0.0.1", web_port: i
         # the gRPC proxy answers pages from localhost by default: allow the page's own origin
         argv += ["--cors-allow-origin", f"http://{viewer.host}:{web}"]
     viewer.popen = subprocess.Popen(
-        argv, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-        start_new_session=True, preexec_fn=_die_with_parent,
+        argv,
+        stdin=subprocess.DEVNULL,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+        preexec_fn=_die_with_parent,
     )
     try:
         viewer.wait_ready(ready_timeout_s)

@@ -86,7 +86,9 @@ def advance_gusts(gust_ms2: np.ndarray, dt_s: float, drift: Drift, rng: np.rando
     """One exact Ornstein-Uhlenbeck step of every robot's gust acceleration, in place."""
     a = math.exp(-dt_s / drift.turbulence_tau_s)
     b = math.sqrt(1.0 - a * a)
-    sd = np.array([drift.turbulence_accel_sd_ms2, drift.turbulence_accel_sd_ms2, drift.turbulence_vertical_accel_sd_ms2])
+    sd = np.array(
+        [drift.turbulence_accel_sd_ms2, drift.turbulence_accel_sd_ms2, drift.turbulence_vertical_accel_sd_ms2]
+    )
     gust_ms2 *= a
     gust_ms2 += b * sd * rng.standard_normal(gust_ms2.shape)
 

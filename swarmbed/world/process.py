@@ -364,8 +364,11 @@ class WorldServer:
     def _sensors(self, robots: list[int], sensor: str, corrupt: bool, active: bool, **detail: Any) -> None:
         for k in robots:
             self.world.set_sensor_failure(k, sensor, corrupt, active)
-        self.event("fault", robots, **faults.detail("sensor_failure", active=active, sensor=sensor,
-                                                    corrupt=int(corrupt), **detail))
+        self.event(
+            "fault",
+            robots,
+            **faults.detail("sensor_failure", active=active, sensor=sensor, corrupt=int(corrupt), **detail),
+        )
 
     def _battery(self, robots: list[int], frac: float, **detail: Any) -> None:
         for k in robots:
@@ -537,7 +540,9 @@ class WorldServer:
             "robots_lost": sorted(self.lost_ever),
             "robots_out_at_end": sorted(self.removed | set(self.returning)),
             "rejoined": {str(k): v for k, v in sorted(self.rejoined.items())},
-            "ticks_on_time_frac": (self.ticks_on_time / self.world.tick) if not self.lockstep and self.world.tick else 1.0,
+            "ticks_on_time_frac": (self.ticks_on_time / self.world.tick)
+            if not self.lockstep and self.world.tick
+            else 1.0,
             "latency_ms": {"p50": float(np.percentile(lat, 50) * 1e3), "p99": float(np.percentile(lat, 99) * 1e3)},
             "refused_by_robot": {str(k): dict(sorted(d.items())) for k, d in sorted(self.inbox.refused.items())},
             "counters": {
@@ -574,6 +579,9 @@ def run(args: argparse.Namespace) -> int:
     (out / "parts" / "world.json").write_text(json.dumps(result, indent=2) + "\n")
     log.info(
         "finished %d ticks in %.1f s (%.2fx real time), digest %s",
-        result["ticks"], result["wall_time_s"], result["realtime_factor"] or 0, result["digest"][:16],
+        result["ticks"],
+        result["wall_time_s"],
+        result["realtime_factor"] or 0,
+        result["digest"][:16],
     )
     return 0

@@ -70,7 +70,11 @@ _TRUTH_ENCODER = msgspec.msgpack.Encoder()
 
 # plain ints: comparing numpy arrays with IntEnum members goes through the enum machinery
 LANDED, FLYING, PERCHED, CRASHED, DEAD = (
-    int(RobotState.LANDED), int(RobotState.FLYING), int(RobotState.PERCHED), int(RobotState.CRASHED), int(RobotState.DEAD)
+    int(RobotState.LANDED),
+    int(RobotState.FLYING),
+    int(RobotState.PERCHED),
+    int(RobotState.CRASHED),
+    int(RobotState.DEAD),
 )
 
 
@@ -132,7 +136,9 @@ class World:
         self.cmd_yaw_rad = np.zeros(n)
         self.cmd_thrust_frac = np.zeros(n)
         self.cmd_flags = np.zeros(n, dtype=np.int64)
-        self._pending: dict[int, tuple[float, float, float, float, int]] = {}  # accepted since the last step, by robot index
+        self._pending: dict[
+            int, tuple[float, float, float, float, int]
+        ] = {}  # accepted since the last step, by robot index
         self._controller_failed: set[int] = set()  # robots whose "controller_failed" is logged (until restarted)
         self._tilt_limit = p.airframe.max_tilt_rad
         self._thrust_limit = p.airframe.max_thrust_frac
@@ -169,7 +175,10 @@ class World:
         # a decoded Cmd is typed; one built in-process is not, and "0.1" is no command
         num = _NUMBER
         if not (
-            isinstance(pitch, num) and isinstance(roll, num) and isinstance(yaw, num) and isinstance(thrust, num)
+            isinstance(pitch, num)
+            and isinstance(roll, num)
+            and isinstance(yaw, num)
+            and isinstance(thrust, num)
             and isinstance(flags, _INTEGER)
         ):
             self._bad_cmd(k, "not numbers")
@@ -283,9 +292,18 @@ class World:
         releasing = (self.cmd_flags & wire.CMD_RELEASE) != 0
         before = self.state.copy(), self.airborne.copy()
         touch = contact.vertical_contacts(
-            s.xy_m, s.z_m, s.vz_ms, self.airborne, self.state == FLYING,
-            self.perch_armed & ~releasing, ~self.lifted & (s.thrust_frac > 1.0), self.floor_z_m, self.ceiling_z_m, self.height_m,
-            self.scenario.room.perch_areas, self.p.contact,
+            s.xy_m,
+            s.z_m,
+            s.vz_ms,
+            self.airborne,
+            self.state == FLYING,
+            self.perch_armed & ~releasing,
+            ~self.lifted & (s.thrust_frac > 1.0),
+            self.floor_z_m,
+            self.ceiling_z_m,
+            self.height_m,
+            self.scenario.room.perch_areas,
+            self.p.contact,
         )
         impacts = list(self.plane.impacts)
         self.plane.impacts.clear()
@@ -417,8 +435,13 @@ class World:
 
         prox_obs = np.flatnonzero(alive & ~self.prox_off)
         prox_pairs = pairs[near_m <= p.proximity.max_range_m + radius]
-        prox = self._ranges(prox_obs, p.proximity.directions, p.proximity.max_range_m, radius,
-                            np.concatenate([prox_pairs, prox_pairs[:, ::-1]]))
+        prox = self._ranges(
+            prox_obs,
+            p.proximity.directions,
+            p.proximity.max_range_m,
+            radius,
+            np.concatenate([prox_pairs, prox_pairs[:, ::-1]]),
+        )
         prox = proximity.add_noise(prox, p.proximity.max_range_m, p.proximity.sd_m, p.proximity.sd_frac, rng)
         # The scanner is the beacons' instrument (Sect. III-B): it scans while its robot hangs
         # on the ceiling, and on the base; the only robots whose brain labels its readings.
@@ -428,8 +451,13 @@ class World:
         scanning = (st[carrying] == PERCHED) | self._base[carrying]
         scan_obs = carrying[scanning]
         scan = np.full((len(carrying), p.scanner.rays), float(p.scanner.max_range_m))
-        scan[scanning] = self._ranges(scan_obs, p.scanner.rays, p.scanner.max_range_m, radius,
-                                      _neighbours_of(s.xy_m, scan_obs, p.scanner.max_range_m + radius))
+        scan[scanning] = self._ranges(
+            scan_obs,
+            p.scanner.rays,
+            p.scanner.max_range_m,
+            radius,
+            _neighbours_of(s.xy_m, scan_obs, p.scanner.max_range_m + radius),
+        )
         scan = proximity.add_noise(scan, p.scanner.max_range_m, p.scanner.sd_m, 0.0, rng)
         if self.prox_bad.any():
             bad = self.prox_bad[prox_obs]
@@ -474,13 +502,25 @@ class World:
         tick, t_s = self.tick, self.sim_time_s
         return {
             k: wire.Sense(
-                k, tick, t_s, dets[bounds[i] : bounds[i + 1]], prox_of.get(i, []), altitude[i], ceiling[i],
-                flags[i], battery[i], 0, scan_of.get(i, []), targets.get(i, []),
+                k,
+                tick,
+                t_s,
+                dets[bounds[i] : bounds[i + 1]],
+                prox_of.get(i, []),
+                altitude[i],
+                ceiling[i],
+                flags[i],
+                battery[i],
+                0,
+                scan_of.get(i, []),
+                targets.get(i, []),
             )
             for i, k in enumerate(self.ids)
         }
 
-    def _sense_targets(self, xyz: np.ndarray, observing: np.ndarray, rng: np.random.Generator) -> dict[int, list[wire.IrDetection]]:
+    def _sense_targets(
+        self, xyz: np.ndarray, observing: np.ndarray, rng: np.random.Generator
+    ) -> dict[int, list[wire.IrDetection]]:
         """Every observer's detections of the scenario's targets (by robot index), noisy like the IR sensor.
 
         Draws come from the sensor stream only when the scenario has targets, a fixed number
@@ -511,11 +551,18 @@ class World:
             first = oi[watch & (ti == j)]
             self.target_seen[j] = True
             name = self.scenario.targets[j].name
-            self._event("target_seen", [self.ids[i] for i in first.tolist()], self.sim_time_s, tick=self.tick,
-                        target=j, name=name)
+            self._event(
+                "target_seen",
+                [self.ids[i] for i in first.tolist()],
+                self.sim_time_s,
+                tick=self.tick,
+                target=j,
+                name=name,
+            )
         out: dict[int, list[wire.IrDetection]] = {}
-        for i, j, r, b, e in zip(oi.tolist(), ti.tolist(), range_m[ok].tolist(), bearing[ok].tolist(),
-                                 elevation[ok].tolist(), strict=True):
+        for i, j, r, b, e in zip(
+            oi.tolist(), ti.tolist(), range_m[ok].tolist(), bearing[ok].tolist(), elevation[ok].tolist(), strict=True
+        ):
             out.setdefault(i, []).append(wire.IrDetection(j, r, b, e))
         return out
 
@@ -545,10 +592,18 @@ class World:
         s = self.s
         cols = zip(
             self.ids,
-            s.xy_m[:, 0].tolist(), s.xy_m[:, 1].tolist(), s.z_m.tolist(), s.yaw_rad.tolist(),
-            s.vxy_ms[:, 0].tolist(), s.vxy_ms[:, 1].tolist(), s.vz_ms.tolist(),
-            s.roll_rad.tolist(), s.pitch_rad.tolist(),
-            self.battery.frac.tolist(), self.battery.used_j.tolist(), self.state.tolist(),
+            s.xy_m[:, 0].tolist(),
+            s.xy_m[:, 1].tolist(),
+            s.z_m.tolist(),
+            s.yaw_rad.tolist(),
+            s.vxy_ms[:, 0].tolist(),
+            s.vxy_ms[:, 1].tolist(),
+            s.vz_ms.tolist(),
+            s.roll_rad.tolist(),
+            s.pitch_rad.tolist(),
+            self.battery.frac.tolist(),
+            self.battery.used_j.tolist(),
+            self.state.tolist(),
             strict=True,
         )
         return wire.Truth(self.tick, self.sim_time_s, [wire.RobotTruth(*c) for c in cols])

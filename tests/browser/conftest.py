@@ -77,7 +77,8 @@ class Page:
         while time.monotonic() < deadline:
             state = self.driver.execute_script(
                 "const h = window._handle; if (!h) return 'loading';"
-                "return h.has_panicked() ? 'panicked: ' + h.panic_message() : 'running';")
+                "return h.has_panicked() ? 'panicked: ' + h.panic_message() : 'running';"
+            )
             if state == "running":
                 return
             if state.startswith("panicked"):
@@ -90,7 +91,8 @@ class Page:
         b64 = self.driver.execute_script(
             "try { const b = window._handle.save_recording(); let s = '';"
             "  for (let i = 0; i < b.length; i += 0x8000) s += String.fromCharCode.apply(null, b.subarray(i, i + 0x8000));"
-            "  return btoa(s); } catch (e) { return null; }")
+            "  return btoa(s); } catch (e) { return null; }"
+        )
         if not b64:
             return None
         into.write_bytes(base64.b64decode(b64))
@@ -110,7 +112,9 @@ class Page:
             # recording in the page and decodes it here, so look less often as time goes by
             time.sleep(min(pause_s, max(0.0, deadline - time.monotonic())))
             pause_s = min(2 * pause_s, 8.0)
-        raise AssertionError(f"the run did not reach the browser in {timeout_s:.0f} s; it holds {sorted(contents)[:20]}")
+        raise AssertionError(
+            f"the run did not reach the browser in {timeout_s:.0f} s; it holds {sorted(contents)[:20]}"
+        )
 
     def screenshot(self, path: Path) -> Path:
         self.driver.save_screenshot(str(path))
@@ -130,9 +134,18 @@ def page(chromium_paths):
     chromium, chromedriver = chromium_paths
     options = webdriver.ChromeOptions()
     options.binary_location = chromium
-    for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--window-size=1600,1000",
-                "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist",
-                "--no-first-run", "--disable-extensions", "--disable-background-networking"):
+    for arg in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-dev-shm-usage",
+        "--window-size=1600,1000",
+        "--use-angle=swiftshader",
+        "--enable-unsafe-swiftshader",
+        "--ignore-gpu-blocklist",
+        "--no-first-run",
+        "--disable-extensions",
+        "--disable-background-networking",
+    ):
         options.add_argument(arg)
     service = Service(chromedriver, port=free_port())
     driver = webdriver.Chrome(service=service, options=options)

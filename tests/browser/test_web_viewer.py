@@ -43,8 +43,14 @@ class Swarmbed:
     """A `swarmbed` command line in its own process; its output lines, read as they come."""
 
     def __init__(self, *argv: str):
-        self.proc = subprocess.Popen(SWARMBED + list(argv), cwd=ROOT, stdin=subprocess.DEVNULL,
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.proc = subprocess.Popen(
+            SWARMBED + list(argv),
+            cwd=ROOT,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         self.lines: list[str] = []
         self._q: queue.Queue[str | None] = queue.Queue()
         threading.Thread(target=self._read, daemon=True).start()
@@ -108,8 +114,13 @@ def listening(procs: list[psutil.Process]) -> list[tuple[str, int]]:
 def corridor_run(tmp_path_factory) -> Path:
     """A real run of the paper's corridor, shortened (real processes, lockstep)."""
     out = tmp_path_factory.mktemp("corridor") / "run"
-    proc = subprocess.run(SWARMBED + ["run", "paper_corridor", "--duration", "8", "--out", str(out), "--quiet"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        SWARMBED + ["run", "paper_corridor", "--duration", "8", "--out", str(out), "--quiet"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return out
 
@@ -132,8 +143,9 @@ def test_replay_web_serves_the_run_to_a_browser(corridor_run, page, tmp_path):
         ticks = set(run.truth[0].tick.tolist())
 
         def ready(c):  # the whole run: every pose of robot 0, every event
-            return len(c.get("/world/robots/0", {}).get("ticks", ())) >= len(ticks) and \
-                c.get("/events", {}).get("rows", 0) >= len(run.events)
+            return len(c.get("/world/robots/0", {}).get("ticks", ())) >= len(ticks) and c.get("/events", {}).get(
+                "rows", 0
+            ) >= len(run.events)
 
         page.open_viewer(url)
         got = page.wait_recording(tmp_path / "in-browser.rrd", ready)
@@ -163,14 +175,31 @@ def test_live_run_streams_to_a_browser_and_ctrl_c_stops_everything(page, tmp_pat
     """`swarmbed run --view web`: the browser sees the robots move while the run goes on."""
     out = tmp_path / "live"
     web_port, grpc_port = free_port(), free_port()
-    cli = Swarmbed("run", "minimal", "--clock", "realtime", "--duration", "300", "--out", str(out), "--quiet",
-                   "--view", "web", "--web-port", str(web_port), "--web-grpc-port", str(grpc_port))
+    cli = Swarmbed(
+        "run",
+        "minimal",
+        "--clock",
+        "realtime",
+        "--duration",
+        "300",
+        "--out",
+        str(out),
+        "--quiet",
+        "--view",
+        "web",
+        "--web-port",
+        str(web_port),
+        "--web-grpc-port",
+        str(grpc_port),
+    )
     try:
         url = cli.url()
         assert url.startswith(f"http://127.0.0.1:{web_port}/")
         page.open_viewer(url)
-        got = page.wait_recording(tmp_path / "live.rrd",
-                                  lambda c: all(len(c.get(f"/world/robots/{k}", {}).get("ticks", ())) >= 5 for k in (0, 1)))
+        got = page.wait_recording(
+            tmp_path / "live.rrd",
+            lambda c: all(len(c.get(f"/world/robots/{k}", {}).get("ticks", ())) >= 5 for k in (0, 1)),
+        )
         assert not (out / "summary.json").exists()  # live: the run is still going
         assert got["/world/room/walls"]["static"]
         kids = cli.descendants()
@@ -198,8 +227,24 @@ def test_docker_run_view_web_reaches_the_host_browser(page, tmp_path):
     the host's loopback, fed through the router the compose file publishes there."""
     out = tmp_path / "docker"
     web_port, grpc_port = free_port(), free_port()
-    cli = Swarmbed("run", "minimal", "--backend", "docker", "--clock", "realtime", "--duration", "20",
-                   "--out", str(out), "--view", "web", "--web-port", str(web_port), "--web-grpc-port", str(grpc_port))
+    cli = Swarmbed(
+        "run",
+        "minimal",
+        "--backend",
+        "docker",
+        "--clock",
+        "realtime",
+        "--duration",
+        "20",
+        "--out",
+        str(out),
+        "--view",
+        "web",
+        "--web-port",
+        str(web_port),
+        "--web-grpc-port",
+        str(grpc_port),
+    )
     run_name = None
     try:
         url = cli.url()
@@ -218,8 +263,9 @@ def test_docker_run_view_web_reaches_the_host_browser(page, tmp_path):
     finally:
         cli.close()
         if run_name:
-            left = subprocess.run(["docker", "ps", "-aq", "--filter", f"label=swarmbed.run={run_name}"],
-                                  capture_output=True, text=True).stdout.split()
+            left = subprocess.run(
+                ["docker", "ps", "-aq", "--filter", f"label=swarmbed.run={run_name}"], capture_output=True, text=True
+            ).stdout.split()
             if left:
                 subprocess.run(["docker", "rm", "-f", *left], capture_output=True)
             assert not left, f"containers of {run_name} left behind: {left}"

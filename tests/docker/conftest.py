@@ -63,21 +63,25 @@ def image(built) -> str:
 
 def remove_run(run: str) -> None:
     """Every container and network labelled with this run: ours, and only ours."""
-    ids = subprocess.run(["docker", "ps", "-aq", "--filter", f"label=swarmbed.run={run}"],
-                         capture_output=True, text=True).stdout.split()
+    ids = subprocess.run(
+        ["docker", "ps", "-aq", "--filter", f"label=swarmbed.run={run}"], capture_output=True, text=True
+    ).stdout.split()
     if ids:
         subprocess.run(["docker", "rm", "-f", *ids], capture_output=True)
-    nets = subprocess.run(["docker", "network", "ls", "-q", "--filter", f"label=swarmbed.run={run}"],
-                          capture_output=True, text=True).stdout.split()
+    nets = subprocess.run(
+        ["docker", "network", "ls", "-q", "--filter", f"label=swarmbed.run={run}"], capture_output=True, text=True
+    ).stdout.split()
     if nets:
         subprocess.run(["docker", "network", "rm", *nets], capture_output=True)
 
 
 def leftovers(run: str) -> list[str]:
-    out = subprocess.run(["docker", "ps", "-aq", "--filter", f"label=swarmbed.run={run}"],
-                         capture_output=True, text=True).stdout.split()
-    out += subprocess.run(["docker", "network", "ls", "-q", "--filter", f"label=swarmbed.run={run}"],
-                          capture_output=True, text=True).stdout.split()
+    out = subprocess.run(
+        ["docker", "ps", "-aq", "--filter", f"label=swarmbed.run={run}"], capture_output=True, text=True
+    ).stdout.split()
+    out += subprocess.run(
+        ["docker", "network", "ls", "-q", "--filter", f"label=swarmbed.run={run}"], capture_output=True, text=True
+    ).stdout.split()
     return out
 
 

@@ -126,10 +126,30 @@ def test_corridor_through_compose_gives_a_valid_mcap(compose_run, image, contain
     local = rd.path.parent / "local"
     local.mkdir()
     shutil.copy(rd.scenario, local / "scenario.in.toml")
-    out = subprocess.run(["docker", "run", "--rm", "--network", "none", "--user", f"{os.getuid()}:{os.getgid()}",
-                          "--label", f"swarmbed.run={rd.run}", "-v", f"{local}:/out", image,
-                          "run", "/out/scenario.in.toml", "--out", "/out/run", "--quiet"],
-                         capture_output=True, text=True, timeout=300)
+    out = subprocess.run(
+        [
+            "docker",
+            "run",
+            "--rm",
+            "--network",
+            "none",
+            "--user",
+            f"{os.getuid()}:{os.getgid()}",
+            "--label",
+            f"swarmbed.run={rd.run}",
+            "-v",
+            f"{local}:/out",
+            image,
+            "run",
+            "/out/scenario.in.toml",
+            "--out",
+            "/out/run",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     digest = json.loads((rd.parts / "world.json").read_text())["digest"]
     assert digest == json.loads((local / "run" / "parts" / "world.json").read_text())["digest"]
@@ -203,21 +223,39 @@ def test_container_faults_scheduled_and_live(compose_run):
 
     base = load("minimal").with_robot_count(5)
     frozen, restarted, killed, paused = [r.id for r in base.all_robots if r.role == "explorer"][:4]
-    sc = base.replace(duration_s=8.0, faults=(
-        Fault(time_s=1.0, kind="freeze", robots=(frozen,), duration_s=1.5),
-        Fault(time_s=2.0, kind="restart", robots=(restarted,), duration_s=1.0),
-        # to the end: the world waits world.watchdog_s for it, then carries on without it
-        Fault(time_s=7.6, kind="freeze", robots=(paused,)),
-    ))
+    sc = base.replace(
+        duration_s=8.0,
+        faults=(
+            Fault(time_s=1.0, kind="freeze", robots=(frozen,), duration_s=1.5),
+            Fault(time_s=2.0, kind="restart", robots=(restarted,), duration_s=1.0),
+            # to the end: the world waits world.watchdog_s for it, then carries on without it
+            Fault(time_s=7.6, kind="freeze", robots=(paused,)),
+        ),
+    )
     rd, path = compose_run(sc)
     watch = ClockWatch(rd)
     live: list[subprocess.CompletedProcess] = []
 
     def operator():
         if watch.wait_tick(200, timeout_s=240):  # 4 s in: after the restart's return at 3 s
-            live.append(subprocess.run(
-                [sys.executable, "-m", "swarmbed.cli", "fault", "kill", "--robots", str(killed), "--run", str(rd.path)],
-                capture_output=True, text=True, timeout=60))
+            live.append(
+                subprocess.run(
+                    [
+                        sys.executable,
+                        "-m",
+                        "swarmbed.cli",
+                        "fault",
+                        "kill",
+                        "--robots",
+                        str(killed),
+                        "--run",
+                        str(rd.path),
+                    ],
+                    capture_output=True,
+                    text=True,
+                    timeout=60,
+                )
+            )
 
     t = threading.Thread(target=operator, daemon=True)
     t.start()
@@ -237,7 +275,10 @@ def test_container_faults_scheduled_and_live(compose_run):
     log = read_run(rd.mcap)
     freeze = _fault_events(log, "freeze")
     assert [(e.robots, e.detail["active"], e.detail["index"]) for e in freeze] == [
-        ([frozen], 1, 0), ([frozen], 0, 0), ([paused], 1, 2)]
+        ([frozen], 1, 0),
+        ([frozen], 0, 0),
+        ([paused], 1, 2),
+    ]
     assert freeze[0].tick == 50 and freeze[0].source == "launcher"
     (restart,) = _fault_events(log, "restart")
     assert restart.robots == [restarted] and restart.tick == 100 and restart.detail["end_tick"] == 150
@@ -257,8 +298,12 @@ def test_container_faults_scheduled_and_live(compose_run):
     # lockstep: the clock stood still while the world waited for the frozen robot, so the thaw
     # (1.5 s of wall time later) came before tick 100's restart
     assert [(d["action"], d.get("active", True), d["live"]) for d in done] == [
-        ("freeze", True, False), ("freeze", False, False), ("restart", True, False), ("kill", True, True),
-        ("freeze", True, False)]
+        ("freeze", True, False),
+        ("freeze", False, False),
+        ("restart", True, False),
+        ("kill", True, True),
+        ("freeze", True, False),
+    ]
     # each container's own account: SIGKILL for the killed one; the restarted one and the one
     # paused at the end stopped cleanly on SIGTERM
     codes = outcome.exit_codes
@@ -267,8 +312,12 @@ def test_container_faults_scheduled_and_live(compose_run):
 
 
 def _fault_cli(rd, kind, robot, *args):
-    return subprocess.run([sys.executable, "-m", "swarmbed.cli", "fault", kind, "--robots", str(robot), *args,
-                           "--run", str(rd.path)], capture_output=True, text=True, timeout=60)
+    return subprocess.run(
+        [sys.executable, "-m", "swarmbed.cli", "fault", kind, "--robots", str(robot), *args, "--run", str(rd.path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
 
 
 @pytest.mark.slow
@@ -292,10 +341,13 @@ def test_live_container_faults_carry_the_runs_tick_and_their_duration(compose_ru
     live: dict[str, tuple[int, subprocess.CompletedProcess]] = {}
 
     def operator():
-        for tick, name, argv in [(100, "freeze", ("freeze", frozen, "--duration", "1.5")),
-                                 (250, "pause", ("freeze", paused)), (250, "stalled", ("freeze", stalled)),
-                                 (250, "thaw", ("thaw", f"{paused},{stalled}")),
-                                 (400, "restart", ("restart", restarted, "--duration", "1.0"))]:
+        for tick, name, argv in [
+            (100, "freeze", ("freeze", frozen, "--duration", "1.5")),
+            (250, "pause", ("freeze", paused)),
+            (250, "stalled", ("freeze", stalled)),
+            (250, "thaw", ("thaw", f"{paused},{stalled}")),
+            (400, "restart", ("restart", restarted, "--duration", "1.0")),
+        ]:
             if not watch.wait_tick(tick, timeout_s=240):
                 return
             seen = watch.tick
@@ -319,7 +371,10 @@ def test_live_container_faults_carry_the_runs_tick_and_their_duration(compose_ru
     _assert_valid_mcap(rd.mcap, sc.robot_ids)
     log = read_run(rd.mcap)
     for name, (seen, cli) in live.items():  # the tick the owner logged, as the command says
-        assert " at tick " in cli.stdout and int(cli.stdout.split(" at tick ")[1].split()[0]) >= seen, (name, cli.stdout)
+        assert " at tick " in cli.stdout and int(cli.stdout.split(" at tick ")[1].split()[0]) >= seen, (
+            name,
+            cli.stdout,
+        )
 
     freeze, thaw, pause, stall = _fault_events(log, "freeze")
     seen = live["freeze"][0]
@@ -336,7 +391,12 @@ def test_live_container_faults_carry_the_runs_tick_and_their_duration(compose_ru
 
     start, back = _fault_events(log, "restart")
     seen = live["restart"][0]
-    assert (start.robots, start.detail["active"], back.robots, back.detail["active"]) == ([restarted], 1, [restarted], 0)
+    assert (start.robots, start.detail["active"], back.robots, back.detail["active"]) == (
+        [restarted],
+        1,
+        [restarted],
+        0,
+    )
     assert start.detail["control_id"] == back.detail["control_id"] and start.detail["duration_s"] == 1.0
     assert seen <= start.tick <= back.tick
     # the world's own account: the robot's process gone when it was killed, then back (landed where it fell)
@@ -347,8 +407,14 @@ def test_live_container_faults_carry_the_runs_tick_and_their_duration(compose_ru
     for k in (frozen, paused, stalled, restarted):
         assert log.telemetry[k].tick[-1] >= sc.ticks - 2, k
     assert [(d["action"], d["active"], d["live"]) for d in outcome.faults] == [
-        ("freeze", True, True), ("freeze", False, True), ("freeze", True, True), ("freeze", True, True),
-        ("thaw", False, True), ("restart", True, True), ("restart", False, True)]
+        ("freeze", True, True),
+        ("freeze", False, True),
+        ("freeze", True, True),
+        ("freeze", True, True),
+        ("thaw", False, True),
+        ("restart", True, True),
+        ("restart", False, True),
+    ]
     codes = outcome.exit_codes  # each stopped cleanly at the end: thawed, or running again
     assert all(codes[f"robot-{k}"] == 0 for k in (frozen, paused, stalled, restarted)) and codes["world"] == 0, codes
 
@@ -387,8 +453,10 @@ def test_twelve_robot_containers_three_beacons_killed_and_refilled(tmp_path, ima
     try:
         t0 = time.monotonic()
         code = compose.run_scenario_docker(sc, out)
-        print(f"12 robot containers, {duration_s:.0f} s, {victims} killed at {kill_s} s: exit {code} "
-              f"in {time.monotonic() - t0:.0f} s")
+        print(
+            f"12 robot containers, {duration_s:.0f} s, {victims} killed at {kill_s} s: exit {code} "
+            f"in {time.monotonic() - t0:.0f} s"
+        )
     finally:
         run = json.loads((out / "run.json").read_text())["run"] if (out / "run.json").exists() else None
         if run:
@@ -410,8 +478,10 @@ def test_twelve_robot_containers_three_beacons_killed_and_refilled(tmp_path, ima
         assert log.telemetry[k].tick[-1] < kill_tick
     assert summary["faults_injected"] == {"total": 1, "by_kind": {"kill": 1}}
     assert sorted(h["robot"] for h in summary["holes"]) == list(victims)  # they were beacons
-    print("holes (robot, refilled by, after s):",
-          [(h["robot"], h["refilled_by"], h["time_to_refill_s"]) for h in summary["holes"]])
+    print(
+        "holes (robot, refilled by, after s):",
+        [(h["robot"], h["refilled_by"], h["time_to_refill_s"]) for h in summary["holes"]],
+    )
     assert summary["holes_refilled"] == 3, summary["holes"]
     refills = [h for h in summary["holes"] if h["refilled_by"] is not None]
     assert all(h["refilled_by"] not in victims and h["time_to_refill_s"] <= 50.0 for h in refills)

@@ -14,8 +14,10 @@ from swarmbed.tools.deploy import compose
 from swarmbed.tools.deploy import image as deploy_image
 
 # what the agent does with the variable: each folder first on sys.path
-PROBE = ("import os, sys; sys.path[:0] = [p for p in os.environ.get('SWARMBED_CONTROLLER_PATH', '').split(os.pathsep) "
-         "if p]; import tiny; print(tiny.NAME, tiny.__file__)")
+PROBE = (
+    "import os, sys; sys.path[:0] = [p for p in os.environ.get('SWARMBED_CONTROLLER_PATH', '').split(os.pathsep) "
+    "if p]; import tiny; print(tiny.NAME, tiny.__file__)"
+)
 
 
 def _controllers(tmp_path):
@@ -33,13 +35,33 @@ def test_an_image_built_with_a_controller_folder_imports_it(image, tmp_path):
     try:
         built, times = deploy_image.build_image(tag=tag, with_dirs=[ctl])  # the session image's layers, plus one
         print(f"build --with: {times}")
-        out = subprocess.run(["docker", "run", "--rm", "--read-only", "--user", "12345:12345", "--entrypoint", "python3",
-                              built, "-c", PROBE], capture_output=True, text=True, timeout=120)
+        out = subprocess.run(
+            [
+                "docker",
+                "run",
+                "--rm",
+                "--read-only",
+                "--user",
+                "12345:12345",
+                "--entrypoint",
+                "python3",
+                built,
+                "-c",
+                PROBE,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert out.returncode == 0, out.stderr[-2000:]
         assert out.stdout.split() == [f"tiny-{os.getpid()}", "/opt/swarmbed/controllers/my_controllers/tiny.py"]
         # and the image without --with has no such thing
-        plain = subprocess.run(["docker", "run", "--rm", "--entrypoint", "python3", image, "-c", PROBE],
-                               capture_output=True, text=True, timeout=120)
+        plain = subprocess.run(
+            ["docker", "run", "--rm", "--entrypoint", "python3", image, "-c", PROBE],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert plain.returncode != 0 and "No module named 'tiny'" in plain.stderr
     finally:
         subprocess.run(["docker", "rmi", tag], capture_output=True)
@@ -49,19 +71,37 @@ def test_a_mounted_controller_folder_is_importable_in_a_robot_container(image, t
     ctl = _controllers(tmp_path)
     ctl.chmod(0o755)
     (ctl / "tiny.py").chmod(0o644)  # a bind mount keeps the host's modes: the caller's uid reads it
-    rd, path = compose.write_compose(load("minimal").with_robot_count(2), tmp_path / "run", image=image,
-                                     controller_paths=[ctl])
+    rd, path = compose.write_compose(
+        load("minimal").with_robot_count(2), tmp_path / "run", image=image, controller_paths=[ctl]
+    )
     project = yaml.safe_load(path.read_text())["x-swarmbed"]["project"]
     base = compose.compose_command() + ["-p", project, "-f", str(path)]
     try:
-        out = subprocess.run(base + ["run", "--rm", "--no-deps", "--entrypoint", "python3", "robot-1", "-c", PROBE],
-                             capture_output=True, text=True, timeout=300)
+        out = subprocess.run(
+            base + ["run", "--rm", "--no-deps", "--entrypoint", "python3", "robot-1", "-c", PROBE],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert out.returncode == 0, out.stderr[-2000:]
         assert out.stdout.split()[-2:] == [f"tiny-{os.getpid()}", "/mnt/swarmbed/controllers/my_controllers/tiny.py"]
         # read-only: the robot cannot change the user's folder
-        write = subprocess.run(base + ["run", "--rm", "--no-deps", "--entrypoint", "sh", "robot-1", "-c",
-                                       "echo x > /mnt/swarmbed/controllers/my_controllers/tiny.py"],
-                               capture_output=True, text=True, timeout=300)
+        write = subprocess.run(
+            base
+            + [
+                "run",
+                "--rm",
+                "--no-deps",
+                "--entrypoint",
+                "sh",
+                "robot-1",
+                "-c",
+                "echo x > /mnt/swarmbed/controllers/my_controllers/tiny.py",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert write.returncode != 0 and "Read-only" in write.stderr + write.stdout
         assert (ctl / "tiny.py").read_text() == f"NAME = 'tiny-{os.getpid()}'\n"
     finally:

@@ -16,8 +16,9 @@ VERBS = ("router", "world", "radio", "agent", "record")
 
 
 def _image_id(tag: str) -> str:
-    return subprocess.run(["docker", "image", "inspect", "-f", "{{.Id}}", tag],
-                          capture_output=True, text=True, check=True).stdout.strip()
+    return subprocess.run(
+        ["docker", "image", "inspect", "-f", "{{.Id}}", tag], capture_output=True, text=True, check=True
+    ).stdout.strip()
 
 
 @pytest.mark.slow
@@ -47,9 +48,21 @@ def test_image_builds_from_nothing(built, tmp_path):
         assert list((cache / "base").glob("*.tar")) and list((cache / "wheels").glob("*.whl"))
         out = subprocess.run(["docker", "run", "--rm", tag, "--help"], capture_output=True, text=True, timeout=60)
         assert out.returncode == 0 and "swarmbed" in out.stdout
-        py = subprocess.run(["docker", "run", "--rm", "--entrypoint", "python3", tag, "-c",
-                             "import sys, zenoh, numpy, scipy, mcap, swarmbed; print(sys.version_info[:2])"],
-                            capture_output=True, text=True, timeout=60)
+        py = subprocess.run(
+            [
+                "docker",
+                "run",
+                "--rm",
+                "--entrypoint",
+                "python3",
+                tag,
+                "-c",
+                "import sys, zenoh, numpy, scipy, mcap, swarmbed; print(sys.version_info[:2])",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert py.returncode == 0 and py.stdout.strip() == "(3, 11)", py.stderr
     finally:
         if made:
@@ -59,14 +72,16 @@ def test_image_builds_from_nothing(built, tmp_path):
 def _remove_build(tag: str, base_tag: str) -> None:
     """What the test's build made, and only that: every image descending from the base it
     imported (the image, the dependency stage's, the intermediate ones), then the base."""
-    base_id = subprocess.run(["docker", "image", "inspect", "-f", "{{.Id}}", base_tag],
-                             capture_output=True, text=True).stdout.strip()
+    base_id = subprocess.run(
+        ["docker", "image", "inspect", "-f", "{{.Id}}", base_tag], capture_output=True, text=True
+    ).stdout.strip()
     subprocess.run(["docker", "rmi", tag], capture_output=True)
     if not base_id:
         return
     ids = subprocess.run(["docker", "images", "-aq", "--no-trunc"], capture_output=True, text=True).stdout.split()
-    lines = subprocess.run(["docker", "image", "inspect", "-f", "{{.Id}} {{.Parent}}", *ids],
-                           capture_output=True, text=True).stdout.splitlines()
+    lines = subprocess.run(
+        ["docker", "image", "inspect", "-f", "{{.Id}} {{.Parent}}", *ids], capture_output=True, text=True
+    ).stdout.splitlines()
     parent = dict((ln.split() + [""])[:2] for ln in lines if ln.strip())
 
     def depth(i: str) -> int:  # steps down to the test's base; -1: not built on it
@@ -78,14 +93,20 @@ def _remove_build(tag: str, base_tag: str) -> None:
     for i in sorted((i for i in parent if i != base_id and depth(i) > 0), key=depth, reverse=True):
         subprocess.run(["docker", "rmi", i], capture_output=True)  # children first; some went with a child
     subprocess.run(["docker", "rmi", base_tag], capture_output=True)
-    left = [i for i in subprocess.run(["docker", "images", "-aq", "--no-trunc"], capture_output=True,
-                                      text=True).stdout.split() if i == base_id or depth(i) > 0]
+    left = [
+        i
+        for i in subprocess.run(
+            ["docker", "images", "-aq", "--no-trunc"], capture_output=True, text=True
+        ).stdout.split()
+        if i == base_id or depth(i) > 0
+    ]
     assert not left, f"the cold build's images were not all removed: {left}"
 
 
 def _layers(tag: str) -> list[str]:
-    out = subprocess.run(["docker", "image", "inspect", "-f", "{{json .RootFS.Layers}}", tag],
-                         capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        ["docker", "image", "inspect", "-f", "{{json .RootFS.Layers}}", tag], capture_output=True, text=True, check=True
+    ).stdout
     return json.loads(out)
 
 
@@ -104,16 +125,32 @@ def test_warm_build_reuses_the_base_and_dependency_layers(image):
 
 @pytest.mark.parametrize("verb", VERBS)
 def test_every_process_verb_starts_in_the_image(image, verb):
-    out = subprocess.run(["docker", "run", "--rm", "--read-only", "--user", "12345:12345", image, verb, "--help"],
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        ["docker", "run", "--rm", "--read-only", "--user", "12345:12345", image, verb, "--help"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     assert "--scenario" in out.stdout
 
 
 def test_image_has_no_wheels_or_credentials(image):
-    out = subprocess.run(["docker", "run", "--rm", "--entrypoint", "sh", image, "-c",
-                          "ls /tmp/build /tmp/project 2>&1; find / -xdev -name 'credentials.json' 2>/dev/null"],
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [
+            "docker",
+            "run",
+            "--rm",
+            "--entrypoint",
+            "sh",
+            image,
+            "-c",
+            "ls /tmp/build /tmp/project 2>&1; find / -xdev -name 'credentials.json' 2>/dev/null",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert "No such file" in out.stdout and "credentials.json" not in out.stdout
 
 
@@ -121,10 +158,29 @@ def test_shipped_scenarios_load_by_name_in_the_image(image):
     """`swarmbed run hall` in a container: the image's wheel carries scenarios/*.toml, and
     the loader finds them there, with no source checkout in the image."""
     names = sorted(p.stem for p in (deploy_image.CHECKOUT / "scenarios").glob("*.toml"))
-    probe = ("import sys; from swarmbed.core import scenario as s; print(s.SCENARIO_DIR); "
-             "print(' '.join(s.resolve_path(n).stem for n in sys.argv[1:] if s.load(n).robot_ids))")
-    out = subprocess.run(["docker", "run", "--rm", "--read-only", "--user", "12345:12345", "--entrypoint", "python3",
-                          image, "-c", probe, *names], capture_output=True, text=True, timeout=60)
+    probe = (
+        "import sys; from swarmbed.core import scenario as s; print(s.SCENARIO_DIR); "
+        "print(' '.join(s.resolve_path(n).stem for n in sys.argv[1:] if s.load(n).robot_ids))"
+    )
+    out = subprocess.run(
+        [
+            "docker",
+            "run",
+            "--rm",
+            "--read-only",
+            "--user",
+            "12345:12345",
+            "--entrypoint",
+            "python3",
+            image,
+            "-c",
+            probe,
+            *names,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     folder, loaded = out.stdout.splitlines()[:2]
     assert folder.startswith("/opt/swarmbed/") and folder.endswith("/swarmbed/scenarios")

@@ -40,11 +40,18 @@ def stack_image(built) -> str:
 
 def _engine() -> dict:
     """What a run must leave as it found it: the swarm's state and node, the swarm networks."""
-    info = json.loads(subprocess.run(["docker", "info", "--format", "{{json .Swarm}}"], capture_output=True,
-                                     text=True, check=True).stdout)
+    info = json.loads(
+        subprocess.run(
+            ["docker", "info", "--format", "{{json .Swarm}}"], capture_output=True, text=True, check=True
+        ).stdout
+    )
     nets = subprocess.run(["docker", "network", "ls", "--format", "{{.Name}}"], capture_output=True, text=True).stdout
-    return {"state": info.get("LocalNodeState"), "node": info.get("NodeID"),
-            "gwbridge": "docker_gwbridge" in nets.split(), "ingress": "ingress" in nets.split()}
+    return {
+        "state": info.get("LocalNodeState"),
+        "node": info.get("NodeID"),
+        "gwbridge": "docker_gwbridge" in nets.split(),
+        "ingress": "ingress" in nets.split(),
+    }
 
 
 @pytest.fixture
@@ -82,8 +89,9 @@ def existing_swarm():
         s.bind(("127.0.0.1", 0))
         addr = f"127.0.0.1:{s.getsockname()[1]}"
     had_gwbridge = _engine()["gwbridge"]
-    subprocess.run(["docker", "swarm", "init", "--advertise-addr", addr, "--listen-addr", addr],
-                   check=True, capture_output=True)
+    subprocess.run(
+        ["docker", "swarm", "init", "--advertise-addr", addr, "--listen-addr", addr], check=True, capture_output=True
+    )
     try:
         yield True
     finally:
@@ -107,8 +115,9 @@ def test_docker_reads_the_stack_file_and_ignores_nothing(swarm_run):
     # keeps what the engine's API 1.41 takes: secrets' owner and mode, capabilities, init
     assert out.returncode == 0, out.stderr
     read = yaml.safe_load(out.stdout)["services"]["robot-2"]
-    assert read["secrets"] == [{"source": "robot-2", "target": "robot-2.json", "uid": str(os.getuid()),
-                                "gid": str(os.getgid()), "mode": 0o400}], read["secrets"]
+    assert read["secrets"] == [
+        {"source": "robot-2", "target": "robot-2.json", "uid": str(os.getuid()), "gid": str(os.getgid()), "mode": 0o400}
+    ], read["secrets"]
     assert read["cap_drop"] == ["ALL"] and read["init"] is True and read["read_only"] is True
     spec = yaml.safe_load(path.read_text())
     services = spec["services"]
@@ -132,8 +141,12 @@ def test_docker_reads_the_stack_file_and_ignores_nothing(swarm_run):
     masked = {v["target"] for v in run_binds["world"] if v["source"] == "/dev/null"}
     assert masked == {"/out/credentials.json"}
     assert {"type": "tmpfs", "target": "/out/secrets"} in services["world"]["volumes"]
-    assert spec["networks"]["swarm"] == {"driver": "overlay", "attachable": True, "internal": True,
-                                         "labels": {"swarmbed.run": rd.run}}
+    assert spec["networks"]["swarm"] == {
+        "driver": "overlay",
+        "attachable": True,
+        "internal": True,
+        "labels": {"swarmbed.run": rd.run},
+    }
 
 
 def _assert_valid_mcap(path, robots) -> dict[str, int]:
@@ -155,8 +168,11 @@ def _assert_valid_mcap(path, robots) -> dict[str, int]:
 
 
 def _assert_no_tracebacks(logs_dir: Path) -> None:
-    failed = {p.name: p.read_text(errors="replace")[-800:] for p in sorted(logs_dir.glob("*.log"))
-              if "Traceback" in p.read_text(errors="replace")}
+    failed = {
+        p.name: p.read_text(errors="replace")[-800:]
+        for p in sorted(logs_dir.glob("*.log"))
+        if "Traceback" in p.read_text(errors="replace")
+    }
     assert not failed, failed
 
 
@@ -184,7 +200,9 @@ def test_corridor_through_a_stack_gives_the_launchers_digest(swarm_run):
     summary = json.loads(rd.summary.read_text())
     assert summary["digest"] == json.loads(DIGESTS.read_text())["paper_corridor"]["digest"]
     assert summary["exit_codes"]["world"] == 0 and all(summary["exit_codes"][f"robot-{k}"] == 0 for k in sc.robot_ids)
-    assert {"router.log", "world.log", "radio.log", "recorder.log"} | {f"robot-{k}.log" for k in sc.robot_ids} <= set(logs)
+    assert {"router.log", "world.log", "radio.log", "recorder.log"} | {f"robot-{k}.log" for k in sc.robot_ids} <= set(
+        logs
+    )
     meta = rd.meta
     assert meta["backend"] == "swarm" and meta["endpoint"].startswith("tcp/127.0.0.1:")
     assert meta["swarm_made"] == (before["state"] != "active")
@@ -214,17 +232,23 @@ def test_two_zone_hall_on_an_existing_swarm_refills_a_killed_beacon(existing_swa
     assert perched.max() >= 2, f"in-process, only {perched.max()} beacons perched in 30 s"
     second = int(np.argmax(perched >= 2))
     kill_tick = second + 50
-    (victim,) = [ahead.ids[i] for i in explorers if ahead.state[second, i] == wire.RobotState.PERCHED
-                 and ahead.state[second - 1, i] != wire.RobotState.PERCHED]
-    sc = base.replace(duration_s=kill_tick / 50 + 35.0,
-                      faults=(Fault(time_s=kill_tick / 50, kind="kill", robots=(victim,)),))
+    (victim,) = [
+        ahead.ids[i]
+        for i in explorers
+        if ahead.state[second, i] == wire.RobotState.PERCHED and ahead.state[second - 1, i] != wire.RobotState.PERCHED
+    ]
+    sc = base.replace(
+        duration_s=kill_tick / 50 + 35.0, faults=(Fault(time_s=kill_tick / 50, kind="kill", robots=(victim,)),)
+    )
     rd, path = swarm_run(sc, zones=2)
     before = _engine()
     assert before["state"] == "active"
     t0 = time.monotonic()
     code = stack.finish(sc, rd, path, t0, timeout_s=900)
-    print(f"two-zone hall through a stack: exit {code} in {time.monotonic() - t0:.0f} s, robot {victim} killed "
-          f"at tick {kill_tick}; {rd.meta.get('stack_phases_s')}")
+    print(
+        f"two-zone hall through a stack: exit {code} in {time.monotonic() - t0:.0f} s, robot {victim} killed "
+        f"at tick {kill_tick}; {rd.meta.get('stack_phases_s')}"
+    )
     logs = {p.name: p.read_text()[-1500:] for p in rd.logs.glob("*.log")}
     assert code == 0, logs.get("world.log", logs)
     _assert_no_tracebacks(rd.logs)
@@ -261,10 +285,13 @@ def test_robot_tasks_frozen_restarted_and_killed(swarm_run):
 
     base = load("minimal").with_robot_count(5)
     frozen, restarted, killed = [r.id for r in base.all_robots if r.role == "explorer"][:3]
-    sc = base.replace(duration_s=16.0, faults=(
-        Fault(time_s=1.0, kind="freeze", robots=(frozen,), duration_s=1.5),
-        Fault(time_s=2.0, kind="restart", robots=(restarted,), duration_s=1.0),
-    ))
+    sc = base.replace(
+        duration_s=16.0,
+        faults=(
+            Fault(time_s=1.0, kind="freeze", robots=(frozen,), duration_s=1.5),
+            Fault(time_s=2.0, kind="restart", robots=(restarted,), duration_s=1.0),
+        ),
+    )
     rd, path = swarm_run(sc)
     seen = threading.Event()
     live: list[subprocess.CompletedProcess] = []
@@ -276,13 +303,31 @@ def test_robot_tasks_frozen_restarted_and_killed(swarm_run):
         if not rd.meta.get("endpoint"):
             return
         session = bus.open_session([rd.meta["endpoint"]], credentials.load_secret(rd.secret("control")), timeout_s=60)
-        bus.subscribe(session, wire.Keys(rd.run).clock,
-                      lambda _k, p: seen.set() if wire.decode(p, wire.Clock).tick >= 200 else None)
+        bus.subscribe(
+            session,
+            wire.Keys(rd.run).clock,
+            lambda _k, p: seen.set() if wire.decode(p, wire.Clock).tick >= 200 else None,
+        )
         try:
             if seen.wait(max(1.0, deadline - time.monotonic())):  # 4 s in: after the restart's return at 3 s
-                live.append(subprocess.run(
-                    [sys.executable, "-m", "swarmbed.cli", "fault", "kill", "--robots", str(killed), "--run", str(rd.path)],
-                    capture_output=True, text=True, timeout=60))
+                live.append(
+                    subprocess.run(
+                        [
+                            sys.executable,
+                            "-m",
+                            "swarmbed.cli",
+                            "fault",
+                            "kill",
+                            "--robots",
+                            str(killed),
+                            "--run",
+                            str(rd.path),
+                        ],
+                        capture_output=True,
+                        text=True,
+                        timeout=60,
+                    )
+                )
         finally:
             session.close()
 
@@ -299,7 +344,10 @@ def test_robot_tasks_frozen_restarted_and_killed(swarm_run):
     _assert_valid_mcap(rd.mcap, [k for k in sc.robot_ids if k != killed])
     log = read_run(rd.mcap)
     freeze = _fault_events(log, "freeze")
-    assert [(e.robots, e.detail["active"], e.source) for e in freeze] == [([frozen], 1, "launcher"), ([frozen], 0, "launcher")]
+    assert [(e.robots, e.detail["active"], e.source) for e in freeze] == [
+        ([frozen], 1, "launcher"),
+        ([frozen], 0, "launcher"),
+    ]
     assert freeze[0].tick == 50
     (restart,) = _fault_events(log, "restart")
     assert restart.robots == [restarted] and restart.tick == 100 and restart.detail["end_tick"] == 150

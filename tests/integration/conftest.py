@@ -81,16 +81,28 @@ class RouterProcess:
         self.endpoint = f"tcp/127.0.0.1:{port}"
         self.log_path = rd.path / f"router-{port}.log"
         argv = [
-            sys.executable, "-m", "swarmbed.cli", "router",
-            "--scenario", str(rd.scenario), "--run", rd.run, "--credentials", str(rd.credentials),
-            "--listen", self.endpoint, *extra,
+            sys.executable,
+            "-m",
+            "swarmbed.cli",
+            "router",
+            "--scenario",
+            str(rd.scenario),
+            "--run",
+            rd.run,
+            "--credentials",
+            str(rd.credentials),
+            "--listen",
+            self.endpoint,
+            *extra,
         ]
         for ep in connect:
             argv += ["--connect", ep]
         if index is not None:
             argv += ["--index", str(index)]
         self._log = open(self.log_path, "wb")
-        self.popen = subprocess.Popen(argv, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=self._log)
+        self.popen = subprocess.Popen(
+            argv, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=self._log
+        )
         self.ready_line = self._wait_ready()
 
     def log(self) -> str:
@@ -115,7 +127,9 @@ class RouterProcess:
         finally:
             sel.close()
         self.stop()
-        raise AssertionError(f"router did not print READY within {READY_TIMEOUT_S} s; stdout {buf!r}; log:\n{self.log()}")
+        raise AssertionError(
+            f"router did not print READY within {READY_TIMEOUT_S} s; stdout {buf!r}; log:\n{self.log()}"
+        )
 
     def stop(self) -> int:
         if self.popen.poll() is None:

@@ -76,8 +76,10 @@ def test_robot_cannot_subscribe_to_another_robots_topics(router, open_as, inbox_
     world, radio = open_as("world", endpoint), open_as("radio", endpoint)
     robot, other = open_as(f"robot-{ROBOT}", endpoint), open_as(f"robot-{OTHER}", endpoint)
     spy = inbox_factory()
-    _spies = [bus.subscribe(robot, k, spy) for k in (keys.sense(OTHER), keys.rx(OTHER), keys.telemetry(OTHER),
-                                                   keys.cmd(OTHER), keys.truth)]
+    _spies = [
+        bus.subscribe(robot, k, spy)
+        for k in (keys.sense(OTHER), keys.rx(OTHER), keys.telemetry(OTHER), keys.cmd(OTHER), keys.truth)
+    ]
     control = inbox_factory()
     _controls = [bus.subscribe(other, k, control) for k in (keys.sense(OTHER), keys.rx(OTHER))]
     # the other robot does get them, so they are flowing through the router
@@ -115,8 +117,18 @@ def test_robot_publishes_only_on_its_own_outbound_keys(router, open_as, inbox_fa
 
     forged_cmd = bus.publisher(robot, keys.cmd(OTHER))
     forged_cmd.put(b"forged")
-    for forged in (keys.cmd(OTHER), keys.tx(OTHER), keys.telemetry(OTHER), keys.sense(OTHER), keys.clock,
-                   keys.truth, keys.events, keys.control, keys.radio_tick, keys.rx(OTHER)):
+    for forged in (
+        keys.cmd(OTHER),
+        keys.tx(OTHER),
+        keys.telemetry(OTHER),
+        keys.sense(OTHER),
+        keys.clock,
+        keys.truth,
+        keys.events,
+        keys.control,
+        keys.radio_tick,
+        keys.rx(OTHER),
+    ):
         robot.put(forged, own_tx)
     cmd.put(b"marker")
     tx.put(own_tx)
@@ -157,8 +169,10 @@ def test_servers_receive_what_they_need(router, open_as, inbox_factory, warm_up)
     robots = {k: open_as(f"robot-{k}", endpoint) for k in (OTHER, ROBOT)}
     at_world, at_radio, at_control = inbox_factory(), inbox_factory(), inbox_factory()
     _subs = [bus.subscribe(world, k, at_world) for k in (keys.cmd("*"), keys.radio_tick, keys.control)]
-    _subs += [bus.subscribe(radio, k, at_radio)
-              for k in (keys.tx("*"), keys.truth, keys.clock, keys.control, keys.barrier, keys.cmd("*"))]
+    _subs += [
+        bus.subscribe(radio, k, at_radio)
+        for k in (keys.tx("*"), keys.truth, keys.clock, keys.control, keys.barrier, keys.cmd("*"))
+    ]
     _subs += [bus.subscribe(control, k, at_control) for k in (keys.events, keys.clock, keys.control)]
     tx = wire.encode(wire.Tx(tick=1, medium=wire.Medium.RADIO, dest=wire.BROADCAST, payload=b"x"))
     pubs = []
@@ -191,10 +205,18 @@ def test_recorder_receives_everything(router, open_as, inbox_factory, warm_up):
     everything = inbox_factory()
     _sub = bus.subscribe(open_as("recorder", endpoint), keys.all, everything)
     sends = [
-        (world, keys.clock), (world, keys.truth), (world, keys.events), (world, keys.sense(ROBOT)), (world, keys.sense(OTHER)),
+        (world, keys.clock),
+        (world, keys.truth),
+        (world, keys.events),
+        (world, keys.sense(ROBOT)),
+        (world, keys.sense(OTHER)),
         (world, keys.barrier),
-        (radio, keys.rx(ROBOT)), (radio, keys.radio_tick), (radio, keys.events),
-        (robot, keys.cmd(ROBOT)), (robot, keys.tx(ROBOT)), (robot, keys.telemetry(ROBOT)),
+        (radio, keys.rx(ROBOT)),
+        (radio, keys.radio_tick),
+        (radio, keys.events),
+        (robot, keys.cmd(ROBOT)),
+        (robot, keys.tx(ROBOT)),
+        (robot, keys.telemetry(ROBOT)),
         (control, keys.control),
     ]
     pubs = [bus.publisher(session, key) for session, key in sends]
@@ -266,8 +288,10 @@ def test_measure_session_open_and_put_to_callback_latency(router, open_as):
             lat.append(stamps[-1] - t0)
         lat.sort()
         p50s[express] = p50 = statistics.median(lat)
-        print(f"put->callback via router (BLOCK, express={express}, 48 B): p50 {p50 * 1e6:.0f} us, "
-              f"p99 {lat[int(0.99 * len(lat))] * 1e6:.0f} us, max {lat[-1] * 1e6:.0f} us (n={len(lat)})")
+        print(
+            f"put->callback via router (BLOCK, express={express}, 48 B): p50 {p50 * 1e6:.0f} us, "
+            f"p99 {lat[int(0.99 * len(lat))] * 1e6:.0f} us, max {lat[-1] * 1e6:.0f} us (n={len(lat)})"
+        )
         pub.undeclare()
     p50 = max(p50s.values())
     assert statistics.median(opens) < 0.5

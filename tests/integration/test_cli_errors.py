@@ -17,8 +17,13 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def swarmbed(*args: str, cwd: Path | None = None, timeout: float = 60.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "swarmbed.cli", *map(str, args)], cwd=cwd or ROOT,
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "swarmbed.cli", *map(str, args)],
+        cwd=cwd or ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def assert_usage_error(res: subprocess.CompletedProcess, verb: str, *words: str) -> str:
@@ -86,8 +91,9 @@ def test_fault_to_a_run_that_is_over_says_so_at_once(run_dir, unused_endpoint):
 def test_fault_to_a_run_whose_router_is_gone_says_it_is_not_running(run_dir, unused_endpoint):
     out = _live_folder(run_dir, unused_endpoint)
     res = swarmbed("fault", "freeze", "--robots", "1", "--run", out)
-    line = assert_usage_error(res, "fault", f"the run in {out} is not running",
-                              f"its router at {unused_endpoint} does not answer")
+    line = assert_usage_error(
+        res, "fault", f"the run in {out} is not running", f"its router at {unused_endpoint} does not answer"
+    )
     assert ".rs:" not in line and ".cargo" not in line
 
 
@@ -133,14 +139,17 @@ def test_bench_with_malformed_sizes_is_an_argparse_error():
 # -- swarmbed run: bad input refused before anything starts -------------------------------
 
 
-@pytest.mark.parametrize(("args", "words"), [
-    (["--seed", "-5"], ["--seed", "-5"]),
-    (["--duration", "nan"], ["--duration", "finite"]),
-    (["--duration", "inf"], ["--duration", "finite"]),
-    (["--listen", "foo/bar"], ["--listen", "PROTO/HOST:PORT"]),
-    (["--robots", "10000"], ["10000 robots", "--max-robots"]),
-    (["--robots", "100"], ["do not fit in the room"]),
-])
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--seed", "-5"], ["--seed", "-5"]),
+        (["--duration", "nan"], ["--duration", "finite"]),
+        (["--duration", "inf"], ["--duration", "finite"]),
+        (["--listen", "foo/bar"], ["--listen", "PROTO/HOST:PORT"]),
+        (["--robots", "10000"], ["10000 robots", "--max-robots"]),
+        (["--robots", "100"], ["do not fit in the room"]),
+    ],
+)
 def test_run_with_bad_input_exits_2_and_writes_no_run_folder(tmp_path, args, words):
     out = tmp_path / "run"
     res = swarmbed("run", "minimal", "--out", out, "--quiet", *args)
@@ -156,12 +165,15 @@ def test_run_into_a_file_or_under_one_exits_2(tmp_path):
     assert f.read_text() == "mine\n"
 
 
-@pytest.mark.parametrize(("old", "new", "words"), [
-    ('name = "minimal"', 'name = "../escape"', ["name"]),
-    ('name = "minimal"', f'name = "{"x" * 300}"', ["name"]),
-    ("x_m = 1.2", "x_m = 9.0", ["outside the room"]),
-    ("x_m = 1.2", "x_m = 5.9", ["inside a wall"]),
-])
+@pytest.mark.parametrize(
+    ("old", "new", "words"),
+    [
+        ('name = "minimal"', 'name = "../escape"', ["name"]),
+        ('name = "minimal"', f'name = "{"x" * 300}"', ["name"]),
+        ("x_m = 1.2", "x_m = 9.0", ["outside the room"]),
+        ("x_m = 1.2", "x_m = 5.9", ["inside a wall"]),
+    ],
+)
 def test_run_of_a_scenario_with_a_bad_name_or_placement_exits_2(tmp_path, old, new, words):
     text = (ROOT / "scenarios" / "minimal.toml").read_text()
     assert old in text

@@ -25,15 +25,23 @@ FAULTY = Path(__file__).resolve().parent / "controllers"
 
 
 def swarmbed_run(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "swarmbed.cli", "run", *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "swarmbed.cli", "run", *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout
+    )
 
 
 @pytest.mark.timeout(300)
 def test_the_wanderer_runs_from_its_own_folder_and_keeps_off_the_walls(tmp_path):
     out = tmp_path / "run"
-    r = swarmbed_run(str(EXAMPLES / "wanderer" / "wanderer.toml"), "--controller-path", str(EXAMPLES / "wanderer"),
-                     "--duration", "12", "--out", str(out))
+    r = swarmbed_run(
+        str(EXAMPLES / "wanderer" / "wanderer.toml"),
+        "--controller-path",
+        str(EXAMPLES / "wanderer"),
+        "--duration",
+        "12",
+        "--out",
+        str(out),
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     log = read_run(out / "run.mcap")
     for k in (0, 1):
@@ -51,8 +59,15 @@ def test_the_wanderer_runs_from_its_own_folder_and_keeps_off_the_walls(tmp_path)
 def test_the_relay_builds_its_gradient_over_the_ir_link(tmp_path):
     out = tmp_path / "run"
     # a relative --controller-path, and --controller naming what the scenario names already
-    r = swarmbed_run(str(EXAMPLES / "relay" / "relay.toml"), "--controller-path", "examples/relay",
-                     "--controller", "relay:Relay", "--out", str(out))
+    r = swarmbed_run(
+        str(EXAMPLES / "relay" / "relay.toml"),
+        "--controller-path",
+        "examples/relay",
+        "--controller",
+        "relay:Relay",
+        "--out",
+        str(out),
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     log = read_run(out / "run.mcap")
     assert [int(log.telemetry[k].hops_fwd[-1]) for k in range(5)] == [0, 1, 2, 3, 4]
@@ -61,7 +76,9 @@ def test_the_relay_builds_its_gradient_over_the_ir_link(tmp_path):
 @pytest.mark.timeout(300)
 def test_the_command_line_s_controller_is_what_the_run_folder_keeps_and_runs(tmp_path):
     out = tmp_path / "run"
-    r = swarmbed_run(str(EXAMPLES / "relay" / "relay.toml"), "--controller", "paper", "--duration", "1", "--out", str(out))
+    r = swarmbed_run(
+        str(EXAMPLES / "relay" / "relay.toml"), "--controller", "paper", "--duration", "1", "--out", str(out)
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     kept = (out / "scenario.toml").read_text()
     assert 'controller = "paper"' in kept and "relay:Relay" not in kept
@@ -106,15 +123,27 @@ controller = "wanderer:Wanderer"
 REASONS = {0: "ZeroDivisionError", 1: "pitch_rad", 2: "hung", 3: "bytes"}
 
 
-@pytest.mark.parametrize("pack, clock", [(1, "lockstep"), (5, "lockstep"), (1, "realtime")],
-                         ids=["one-per-process", "packed", "realtime"])
+@pytest.mark.parametrize(
+    "pack, clock", [(1, "lockstep"), (5, "lockstep"), (1, "realtime")], ids=["one-per-process", "packed", "realtime"]
+)
 @pytest.mark.timeout(300)
 def test_a_failing_controller_is_reported_and_its_robot_lands(tmp_path, pack, clock):
     path = tmp_path / "faulty.toml"
     path.write_text(FAULTY_SCENARIO)
     out = tmp_path / "run"
-    r = swarmbed_run(str(path), "--controller-path", str(FAULTY), "--controller-path", str(EXAMPLES / "wanderer"),
-                     "--pack", str(pack), "--clock", clock, "--out", str(out))
+    r = swarmbed_run(
+        str(path),
+        "--controller-path",
+        str(FAULTY),
+        "--controller-path",
+        str(EXAMPLES / "wanderer"),
+        "--pack",
+        str(pack),
+        "--clock",
+        clock,
+        "--out",
+        str(out),
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads((out / "summary.json").read_text())
     log = read_run(out / "run.mcap")
@@ -128,7 +157,7 @@ def test_a_failing_controller_is_reported_and_its_robot_lands(tmp_path, pack, cl
     # the good one flew on to the end, untouched
     assert log.truth[4].state[-1] == wire.RobotState.FLYING
     assert "controller_error" not in log.telemetry[4].mode
-    logs = (out / "logs")
+    logs = out / "logs"
     if pack == 1:
         assert {n: summary["exit_codes"][f"robot-{n}"] for n in range(5)} == {0: 3, 1: 3, 2: 3, 3: 3, 4: 0}
         for k, reason in REASONS.items():
@@ -143,7 +172,9 @@ def test_a_failing_controller_is_reported_and_its_robot_lands(tmp_path, pack, cl
     # fail-safe (lockstep: the frame the agent's log says the controller failed on; realtime:
     # that frame's answer arrives while the world has gone on, within the hang's budget)
     agent_logs = "".join(p.read_text() for p in logs.glob("*.log"))
-    failed_tick = {int(k): int(t) for k, t in re.findall(r"robot (\d+): controller \S+ failed at tick (\d+)", agent_logs)}
+    failed_tick = {
+        int(k): int(t) for k, t in re.findall(r"robot (\d+): controller \S+ failed at tick (\d+)", agent_logs)
+    }
     assert sorted(failed_tick) == sorted(REASONS), agent_logs[-3000:]
     failed = [e for e in log.events if e.kind == "controller_failed"]
     assert sorted(r for e in failed for r in e.robots) == sorted(REASONS), failed

@@ -34,8 +34,10 @@ def test_deploy_image_context_and_manifests_from_an_installed_wheel(tmp_path):
     assert image.CHECKOUT is not None  # this test runs from the checkout; the venv below does not
     # what `pip install swarmbed[deploy]` brings, less the viewer and the plots, which the
     # image leaves out too and which only `replay` and `report` import
-    pins = image.locked_pins(image.runtime_requirements(leave_out=image.IMAGE_LEAVES_OUT, extras=("deploy",)),
-                             image.CHECKOUT / "constraints.txt")
+    pins = image.locked_pins(
+        image.runtime_requirements(leave_out=image.IMAGE_LEAVES_OUT, extras=("deploy",)),
+        image.CHECKOUT / "constraints.txt",
+    )
     wheels = image.ensure_wheels(pins, cache / "wheels")
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTHON", "VIRTUAL_ENV"))}
     env.update(SWARMBED_CACHE=str(cache), PIP_NO_INDEX="1", PIP_DISABLE_PIP_VERSION_CHECK="1")
@@ -65,15 +67,19 @@ def test_deploy_image_context_and_manifests_from_an_installed_wheel(tmp_path):
     assert len(in_context) == len(required)
     assert all(any(image.wheel_matches(w, r) for w in in_context) for r in required)
     # the project's wheel, repacked from the installed files: what the built wheel holds, less nothing
-    repacked, = (ctx / "project").glob("swarmbed-*.whl")
+    (repacked,) = (ctx / "project").glob("swarmbed-*.whl")
     with zipfile.ZipFile(wheel) as z:
         original = set(z.namelist())
     with zipfile.ZipFile(repacked) as z:
         names = set(z.namelist())
         assert z.testzip() is None
     assert names == original, (sorted(original - names)[:10], sorted(names - original)[:10])
-    assert {"swarmbed/cli.py", "swarmbed/tools/deploy/data/Dockerfile", "swarmbed/scenarios/hall.toml",
-            "swarmbed/tools/deploy/data/schemas/k8s-v1.31/statefulset.json"} <= names
+    assert {
+        "swarmbed/cli.py",
+        "swarmbed/tools/deploy/data/Dockerfile",
+        "swarmbed/scenarios/hall.toml",
+        "swarmbed/tools/deploy/data/schemas/k8s-v1.31/statefulset.json",
+    } <= names
     # and pip takes it (its RECORD matches its files)
     _sh([bin_dir / "pip", "install", "-q", "--no-deps", "--target", tmp_path / "target", repacked], work, env)
     assert (tmp_path / "target" / "swarmbed" / "tools" / "deploy" / "data" / "Dockerfile").is_file()

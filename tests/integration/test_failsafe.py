@@ -49,8 +49,13 @@ def test_a_frozen_robot_in_flight_holds_then_lands(tmp_path):
     path = tmp_path / "failsafe.toml"
     path.write_text(SCENARIO)
     out = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "swarmbed.cli", "run", str(path), "--out", str(out)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=180)
+    r = subprocess.run(
+        [sys.executable, "-m", "swarmbed.cli", "run", str(path), "--out", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads((out / "summary.json").read_text())
     log = read_run(out / "run.mcap")
@@ -74,8 +79,13 @@ def test_on_the_wall_clock_a_frozen_robot_fails_safe_while_the_world_keeps_time(
     path = tmp_path / "failsafe.toml"
     path.write_text(SCENARIO)
     out = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "swarmbed.cli", "run", str(path), "--clock", "realtime", "--out", str(out)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=180)
+    r = subprocess.run(
+        [sys.executable, "-m", "swarmbed.cli", "run", str(path), "--clock", "realtime", "--out", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["clock"] == "realtime" and summary["ticks"] == 450

@@ -165,8 +165,13 @@ def run_scenario(text: str, out: Path, *extra: str, timeout: float = 120.0) -> t
     path = out.parent / f"{out.name}.toml"
     path.write_text(text)
     t0 = time.monotonic()
-    r = subprocess.run([sys.executable, "-m", "swarmbed.cli", "run", str(path), "--out", str(out), *extra],
-                       cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    r = subprocess.run(
+        [sys.executable, "-m", "swarmbed.cli", "run", str(path), "--out", str(out), *extra],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
     wall = time.monotonic() - t0
     assert r.returncode == 0, r.stdout + r.stderr
     assert leftovers(out) == []
@@ -190,8 +195,11 @@ def leftovers(out: Path, timeout_s: float = 10.0) -> list:
 
 
 def fault_events(log, kind: str, active: int = 1) -> list:
-    return [e for e in log.events if e.kind == "fault" and e.detail.get("fault") == kind
-            and e.detail.get("active") == active]
+    return [
+        e
+        for e in log.events
+        if e.kind == "fault" and e.detail.get("fault") == kind and e.detail.get("active") == active
+    ]
 
 
 def events(log, kind: str, robot: int | None = None) -> list:
@@ -231,8 +239,11 @@ def test_scheduled_process_faults_are_logged_at_their_tick_with_their_targets(pr
     out, summary, log, sc = process_run
     frac = faults.targets(sc, 4)
     want = {("kill", 50, (3,)), ("kill", 75, (1,)), ("freeze", 30, (4,)), ("restart", 100, (2,)), ("kill", 150, frac)}
-    got = {(e.detail["fault"], e.tick, tuple(e.robots)) for e in log.events
-           if e.kind == "fault" and e.detail["active"] == 1}
+    got = {
+        (e.detail["fault"], e.tick, tuple(e.robots))
+        for e in log.events
+        if e.kind == "fault" and e.detail["active"] == 1
+    }
     assert got == want
     assert all(e.source == "launcher" and e.detail["live"] == 0 for e in events(log, "fault"))
     assert [e.robots for e in fault_events(log, "freeze", active=0)] == [[4]]  # thawed
@@ -310,14 +321,20 @@ def test_scheduled_faults_keep_a_lockstep_run_reproducible(process_run, tmp_path
 
     def started(s):
         return [(f["fault"], f["tick"], f["robots"]) for f in s["faults"] if f["active"]]
+
     assert started(again) == started(summary)
 
 
 @pytest.mark.timeout(200)
 def test_a_live_fault_to_a_run_that_is_over_says_so(process_run):
     out, *_ = process_run
-    r = subprocess.run([sys.executable, "-m", "swarmbed.cli", "fault", "kill", "--robots", "2", "--run", str(out)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "swarmbed.cli", "fault", "kill", "--robots", "2", "--run", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2 and "is over" in r.stderr, r.stdout + r.stderr
 
 
@@ -445,8 +462,10 @@ class Watch:
         self.tick = -1
         self.events: list[wire.Event] = []
         self.session = bus.open_session([endpoint], credentials.load_secret(rd.secret("control")), timeout_s=60)
-        self.subs = [bus.subscribe(self.session, self.keys.clock, self._clock),
-                     bus.subscribe(self.session, self.keys.events, self._event)]
+        self.subs = [
+            bus.subscribe(self.session, self.keys.clock, self._clock),
+            bus.subscribe(self.session, self.keys.events, self._event),
+        ]
 
     def _clock(self, _k, payload):
         with self.cv:
@@ -465,6 +484,7 @@ class Watch:
     def event(self, kind: str, robot: int, after_tick: int = -1, timeout_s: float = 30.0) -> wire.Event:
         def seen():
             return [e for e in self.events if e.kind == kind and robot in e.robots and e.tick > after_tick]
+
         self.wait(lambda: bool(seen()), timeout_s, f"{kind} of robot {robot}")
         with self.cv:
             return seen()[0]
@@ -489,8 +509,13 @@ def live_run(tmp_path_factory):
     path = base / "live.toml"
     path.write_text(LIVE)
     t0 = time.monotonic()
-    proc = subprocess.Popen([sys.executable, "-m", "swarmbed.cli", "run", str(path), "--out", str(out)],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "swarmbed.cli", "run", str(path), "--out", str(out)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     watch = None
     took: dict[str, float] = {}
     marks: dict[str, object] = {}
@@ -503,9 +528,27 @@ def live_run(tmp_path_factory):
         watch.wait(lambda: watch.tick >= 25, 90, "the world ticking")
 
         # the console script itself, once: a separate process that waits for the owner's event
-        r = subprocess.run([sys.executable, "-m", "swarmbed.cli", "fault", "sensor_failure", "--robots", "2",
-                            "--sensor", "ir", "--duration", "1", "--run", str(out)],
-                           cwd=ROOT, capture_output=True, text=True, timeout=60)
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "swarmbed.cli",
+                "fault",
+                "sensor_failure",
+                "--robots",
+                "2",
+                "--sensor",
+                "ir",
+                "--duration",
+                "1",
+                "--run",
+                str(out),
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert r.returncode == 0, r.stdout + r.stderr
         marks["cli_stdout"] = r.stdout
         for name, args in [
@@ -545,8 +588,10 @@ def live_run(tmp_path_factory):
             proc.kill()
             proc.wait()
     wall = time.monotonic() - t0
-    print(f"live-fault run: {wall:.1f} s wall; swarmbed fault (in process): "
-          + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in took.items()))
+    print(
+        f"live-fault run: {wall:.1f} s wall; swarmbed fault (in process): "
+        + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in took.items())
+    )
     assert leftovers(out) == []
     summary = json.loads((out / "summary.json").read_text())
     return out, summary, read_run(out / "run.mcap", frames=True), marks
@@ -559,8 +604,16 @@ def live_faults(log, kind: str, active: int = 1) -> list:
 @pytest.mark.timeout(300)
 def test_every_live_fault_is_acknowledged_and_logged_by_its_owner(live_run):
     out, summary, log, marks = live_run
-    owners = {"kill": "launcher", "freeze": "launcher", "restart": "launcher", "sensor_failure": "world",
-              "battery_drain": "world", "radio_blackout": "radio", "area_blackout": "radio", "partition": "radio"}
+    owners = {
+        "kill": "launcher",
+        "freeze": "launcher",
+        "restart": "launcher",
+        "sensor_failure": "world",
+        "battery_drain": "world",
+        "radio_blackout": "radio",
+        "area_blackout": "radio",
+        "partition": "radio",
+    }
     for kind, owner in owners.items():
         evs = live_faults(log, kind)
         assert evs and all(e.source == owner for e in evs), kind
@@ -633,13 +686,16 @@ def test_live_freeze_thaw_kill_and_restart_reach_the_world(live_run):
 
 @pytest.mark.timeout(200)
 def test_a_freeze_longer_than_the_agents_patience_leaves_a_readable_log(tmp_path):
-    text = LIVE.replace("duration_s = 14.0", "duration_s = 3.0") + """
+    text = (
+        LIVE.replace("duration_s = 14.0", "duration_s = 3.0")
+        + """
 [[faults]]
 time_s = 0.5
 kind = "freeze"
 robots = [2]
 duration_s = 1.6   # wall-clock: the frozen agent, and the others while the world waits, go failsafe
 """
+    )
     out = tmp_path / "long"
     summary, _ = run_scenario(text, out)
     assert "log_error" not in summary

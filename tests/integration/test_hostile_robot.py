@@ -36,8 +36,20 @@ BOUND_S = 90.0
 # the ticks of a 4 s run were on time under attack against 0.72-0.74 without (load 11-27); the
 # issue's 100,000 puts took 0.96 down to 0.18 before the limits
 ON_TIME_MIN = 0.25
-KINDS_TRIED = ("garbage", "wrong_kind", "tick_1e12", "forged_seq", "n_tx_1e6", "future_tick", "forged_id",
-               "oversized_telemetry", "oversized_cmd", "tx_flood", "cmd_flood", "tx_forged_tick")
+KINDS_TRIED = (
+    "garbage",
+    "wrong_kind",
+    "tick_1e12",
+    "forged_seq",
+    "n_tx_1e6",
+    "future_tick",
+    "forged_id",
+    "oversized_telemetry",
+    "oversized_cmd",
+    "tx_flood",
+    "cmd_flood",
+    "tx_forged_tick",
+)
 
 
 class Hostile:
@@ -76,10 +88,18 @@ class Hostile:
         for key in (keys.cmd(k), keys.tx(k), keys.telemetry(k)):
             self.put("garbage", key, os.urandom(37), 50)
             self.put("garbage", key, b"", 5)
-        self.put("wrong_kind", keys.telemetry(k), wire.encode(wire.Clock(10**6, 1e4, 0, int(wire.RunState.FINISHED))), 5)
-        self.put("wrong_kind", keys.tx(k), wire.encode(wire.Truth(1, 0.02, [wire.RobotTruth(
-            77, 1, 1, 1, 0, 0, 0, 0, 0, 0, 1.0, 0.0, 1)])), 5)
-        self.put("tick_1e12", keys.telemetry(k), wire.encode(wire.Telemetry(k, 10**12, 2, "x", -1, [], 0, 0, 0, {}), 5), 3)
+        self.put(
+            "wrong_kind", keys.telemetry(k), wire.encode(wire.Clock(10**6, 1e4, 0, int(wire.RunState.FINISHED))), 5
+        )
+        self.put(
+            "wrong_kind",
+            keys.tx(k),
+            wire.encode(wire.Truth(1, 0.02, [wire.RobotTruth(77, 1, 1, 1, 0, 0, 0, 0, 0, 0, 1.0, 0.0, 1)])),
+            5,
+        )
+        self.put(
+            "tick_1e12", keys.telemetry(k), wire.encode(wire.Telemetry(k, 10**12, 2, "x", -1, [], 0, 0, 0, {}), 5), 3
+        )
         self.put("forged_seq", keys.telemetry(k), wire.encode(tel, 0xC0FFEE), 3)
         now = self.wait_tick(0)
         for t in range(now, now + 5):
@@ -87,9 +107,12 @@ class Hostile:
             self.put("n_tx_1e6", keys.cmd(k), wire.encode(wire.Cmd(k, t, 0, 0, 0, 1.0, 1, 10**6)))
         self.put("future_tick", keys.cmd(k), wire.encode(wire.Cmd(k, 10**9, 0.3, 0.3, 0, 2.0, 1, 0)), 5)
         self.put("forged_id", keys.cmd(k), wire.encode(wire.Cmd(OTHER, self.tick, 0, 0, 0, 0.0, 0, 0)), 5)
-        self.put("oversized_telemetry", keys.telemetry(k),
-                 wire.encode(wire.Telemetry(k, self.tick, 2, "x", -1, [], 0, 0, 0, {"pad": 0.0}))
-                 + os.urandom(930_000), 5)
+        self.put(
+            "oversized_telemetry",
+            keys.telemetry(k),
+            wire.encode(wire.Telemetry(k, self.tick, 2, "x", -1, [], 0, 0, 0, {"pad": 0.0})) + os.urandom(930_000),
+            5,
+        )
         self.put("oversized_cmd", keys.cmd(k), os.urandom(4000), 5)
         tx = wire.encode(wire.Tx(self.tick, int(wire.Medium.RADIO), wire.BROADCAST, os.urandom(10)))
         self.put("tx_flood", keys.tx(k), tx, 20_000)
@@ -150,9 +173,11 @@ def test_a_hostile_robot_cannot_stall_flood_or_corrupt_a_run(tmp_path, clock):
             lr.stopping.set()
             runner.join(60)
     s = result
-    print(f"\n{clock}: {sum(hostile.sent.values())} hostile messages ({len(hostile.sent)} kinds: "
-          f"{hostile.sent}); run {wall_s:.1f} s, on time {s['timing']['ticks_on_time_frac']}, "
-          f"log {s['log']}, robot {HOSTILE} limited {s['robots_limited'].get(str(HOSTILE))}")
+    print(
+        f"\n{clock}: {sum(hostile.sent.values())} hostile messages ({len(hostile.sent)} kinds: "
+        f"{hostile.sent}); run {wall_s:.1f} s, on time {s['timing']['ticks_on_time_frac']}, "
+        f"log {s['log']}, robot {HOSTILE} limited {s['robots_limited'].get(str(HOSTILE))}"
+    )
     assert set(hostile.sent) == set(KINDS_TRIED)
     assert leaks == [], leaks
     # the run finished, every process exited cleanly: 0 crashes

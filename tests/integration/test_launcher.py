@@ -79,7 +79,11 @@ def long_run(out: Path, **kw) -> Iterator[subprocess.Popen]:
     killed on the way out if the test left it running (its children die with it)."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "swarmbed.cli", "run", "minimal", "--out", str(out), "--duration", "600"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
     )
     try:
         yield proc

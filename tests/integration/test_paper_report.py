@@ -54,7 +54,9 @@ def test_two_paper_trials_give_the_figures_the_table_and_fig6(tmp_path):
     for name in figures:
         assert f"| {name} |" in md, name
     # the rank sum of 2 trials against the paper's 15: 209 x (2 * 5 / 2) / (15 * 31 / 2) = 4.49
-    scaled = paper_metrics.PAPER["switch_ranksum"] * paper_metrics.expected_rank_sum(2) / paper_metrics.expected_rank_sum(15)
+    scaled = (
+        paper_metrics.PAPER["switch_ranksum"] * paper_metrics.expected_rank_sum(2) / paper_metrics.expected_rank_sum(15)
+    )
     assert f"| {scaled:.3g} (the paper's 209 of 15 trials, scaled to 2 by n(2n + 1)/2) |" in md
     assert f"{sum(verdicts.values())} of {len(figures)} figures inside their band." in md
     assert "over its 15 trials" in md and "--trials 15" in md

@@ -48,14 +48,37 @@ def line_run(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     py = [sys.executable, "-m", "swarmbed.cli"]
     router = subprocess.Popen(
-        py + ["router", "--scenario", str(rd.scenario), "--run", rd.run, "--credentials", str(rd.credentials),
-              "--listen", endpoint],
-        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+        py
+        + [
+            "router",
+            "--scenario",
+            str(rd.scenario),
+            "--run",
+            rd.run,
+            "--credentials",
+            str(rd.credentials),
+            "--listen",
+            endpoint,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
     )
     assert router.stdout.readline().startswith(b"READY")
     radio = subprocess.Popen(
-        py + ["radio", "--scenario", str(rd.scenario), "--run", rd.run, "--connect", endpoint,
-              "--secret", str(rd.secret("radio")), "--out", str(rd.path)],
+        py
+        + [
+            "radio",
+            "--scenario",
+            str(rd.scenario),
+            "--run",
+            rd.run,
+            "--connect",
+            endpoint,
+            "--secret",
+            str(rd.secret("radio")),
+            "--out",
+            str(rd.path),
+        ],
         stderr=open(rd.path / "radio.log", "wb"),
     )
     sessions = []
@@ -75,10 +98,14 @@ def line_run(tmp_path):
 
 
 def truth_of(sc, tick):
-    return wire.Truth(tick, tick * 0.02, [
-        wire.RobotTruth(r.id, r.x_m, r.y_m, 1.9, 0.0, 0, 0, 0, 0, 0, 1.0, 0.0, int(wire.RobotState.PERCHED))
-        for r in sc.all_robots
-    ])
+    return wire.Truth(
+        tick,
+        tick * 0.02,
+        [
+            wire.RobotTruth(r.id, r.x_m, r.y_m, 1.9, 0.0, 0, 0, 0, 0, 0, 1.0, 0.0, int(wire.RobotState.PERCHED))
+            for r in sc.all_robots
+        ],
+    )
 
 
 @pytest.mark.timeout(120)

@@ -36,9 +36,26 @@ class Recorder:
         self.log_path = rd.path / "recorder.log"
         self._log = open(self.log_path, "wb")
         self.popen = subprocess.Popen(
-            [sys.executable, "-m", "swarmbed.cli", "record", "--scenario", str(rd.scenario), "--run", run,
-             "--connect", endpoint, "--secret", str(rd.secret("recorder")), "--out", str(rd.path)],
-            cwd=ROOT, stdin=subprocess.DEVNULL, stdout=self._log, stderr=self._log,
+            [
+                sys.executable,
+                "-m",
+                "swarmbed.cli",
+                "record",
+                "--scenario",
+                str(rd.scenario),
+                "--run",
+                run,
+                "--connect",
+                endpoint,
+                "--secret",
+                str(rd.secret("recorder")),
+                "--out",
+                str(rd.path),
+            ],
+            cwd=ROOT,
+            stdin=subprocess.DEVNULL,
+            stdout=self._log,
+            stderr=self._log,
         )
         self.up = threading.Event()
         self._watch = bus.watch_alive(watcher, wire.Keys(run), self._on_alive)
@@ -118,15 +135,38 @@ def _publish_run(outboxes, robots: list[int], ticks: int, first_tick: int = 0, s
         for k in robots:
             send(robot[k], keys.cmd(k), wire.Cmd(k, tick, 0.01, 0.0, 0.0, 1.0, wire.CMD_MOTORS_ON, 1))
             send(robot[k], keys.tx(k), wire.Tx(tick, int(wire.Medium.RADIO), wire.BROADCAST, bytes([k, tick % 256])))
-            send(robot[k], keys.telemetry(k), wire.Telemetry(k, tick, int(wire.Role.EXPLORER), "waypoint", 0,
-                                                             [1.0, 0.0, 1.0], 1, 2, -1, {"pitch_v": 0.01}))
+            send(
+                robot[k],
+                keys.telemetry(k),
+                wire.Telemetry(
+                    k, tick, int(wire.Role.EXPLORER), "waypoint", 0, [1.0, 0.0, 1.0], 1, 2, -1, {"pitch_v": 0.01}
+                ),
+            )
         send(radio, keys.radio_tick, wire.RadioTick(tick, list(robots)))
         for k in robots:
-            send(radio, keys.rx(k), wire.Rx(k, tick + 1, [wire.RxPacket(j, 0, -1, tick, b"hi") for j in robots if j != k]))
-        send(world, keys.truth, wire.Truth(tick, t, [
-            wire.RobotTruth(k, 1.0 + k + 0.1 * math.cos(t), 0.0, 1.0, 0.0, 0, 0, 0, 0, 0, 0.9, 1.0, 1) for k in robots]))
+            send(
+                radio,
+                keys.rx(k),
+                wire.Rx(k, tick + 1, [wire.RxPacket(j, 0, -1, tick, b"hi") for j in robots if j != k]),
+            )
+        send(
+            world,
+            keys.truth,
+            wire.Truth(
+                tick,
+                t,
+                [
+                    wire.RobotTruth(k, 1.0 + k + 0.1 * math.cos(t), 0.0, 1.0, 0.0, 0, 0, 0, 0, 0, 0.9, 1.0, 1)
+                    for k in robots
+                ],
+            ),
+        )
         if tick % 20 == 5:
-            send(radio, keys.events, wire.Event(tick, t, "radio", "dropped", [robots[0]], {"reason": "range", "count": 1}))
+            send(
+                radio,
+                keys.events,
+                wire.Event(tick, t, "radio", "dropped", [robots[0]], {"reason": "range", "count": 1}),
+            )
     return sent
 
 
@@ -171,10 +211,10 @@ def test_every_message_recorded_and_readable_by_plain_tools(router, recorder, pu
     with open(rd.path / "run.mcap", "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()
-        counts = {c.topic: summary.statistics.channel_message_counts.get(cid, 0)
-                  for cid, c in summary.channels.items()}
+        counts = {c.topic: summary.statistics.channel_message_counts.get(cid, 0) for cid, c in summary.channels.items()}
         assert {k.removeprefix(prefix): n for k, n in sent.items()} == {
-            t: n for t, n in counts.items() if not t.startswith("/")}
+            t: n for t, n in counts.items() if not t.startswith("/")
+        }
         assert counts["/tf"] == counts["/robots/points"] == 120 and counts["/log"] == sent[prefix + "events"]
         assert counts["/room"] == 1 and counts["/robots"] >= 1
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
@@ -226,8 +266,13 @@ def test_sigkill_loses_at_most_the_last_chunk(router, recorder, publishers):
 
     # `swarmbed report` reads the same cut file: a warning, then metrics.json from what it holds
     assert not (rd.path / "metrics.json").exists()
-    res = subprocess.run([sys.executable, "-m", "swarmbed.cli", "report", str(rd.path), "--no-plots"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    res = subprocess.run(
+        [sys.executable, "-m", "swarmbed.cli", "report", str(rd.path), "--no-plots"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert res.returncode == 0, res.stderr
     assert f"warning: {rd.path}/run.mcap is cut short" in res.stderr, res.stderr
     metrics = json.loads((rd.path / "metrics.json").read_text())
@@ -251,9 +296,13 @@ def test_live_view_streams_the_run_to_a_viewer(router, publishers, tmp_path):
     port = _free_port()
     saved = tmp_path / "live.rrd"
     # its own process group: the `rerun` script runs the viewer binary as a child, and both must go
-    server = subprocess.Popen([str(Path(sys.executable).with_name("rerun")), "--port", str(port), "--save", str(saved)],
-                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                              start_new_session=True)
+    server = subprocess.Popen(
+        [str(Path(sys.executable).with_name("rerun")), "--port", str(port), "--save", str(saved)],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     view = None
     try:
         url = f"rerun+http://127.0.0.1:{port}/proxy"
@@ -268,8 +317,14 @@ def test_live_view_streams_the_run_to_a_viewer(router, publishers, tmp_path):
             before = view.frames
             deadline = time.monotonic() + 10
             while view.frames == before and time.monotonic() < deadline:
-                boxes["world"].outbox.send(keys.truth, wire.Truth(tick, tick * TICK_S, [
-                    wire.RobotTruth(k, 1.0 + k + tick, 0.0, 1.0, 0.0, 0, 0, 0, 0, 0, 0.9, 1.0, 1) for k in (0, 1)]))
+                boxes["world"].outbox.send(
+                    keys.truth,
+                    wire.Truth(
+                        tick,
+                        tick * TICK_S,
+                        [wire.RobotTruth(k, 1.0 + k + tick, 0.0, 1.0, 0.0, 0, 0, 0, 0, 0, 0.9, 1.0, 1) for k in (0, 1)],
+                    ),
+                )
                 time.sleep(0.05)  # the view's own rate limit decides; this only paces the retries
             assert view.frames > before
     finally:

@@ -22,9 +22,11 @@ def test_oversized_cmd_and_telemetry_are_dropped_at_the_router(router, open_as, 
     _subs = [bus.subscribe(recorder, keys.all, inbox)]
     assert warm_up(lambda: robot.put(keys.telemetry(ROBOT), b"t" * 900), inbox, keys.telemetry(ROBOT))
     assert warm_up(lambda: robot.put(keys.cmd(ROBOT), b"c" * 40), inbox, keys.cmd(ROBOT))
-    for size_bytes, key in ((router_mod.TELEMETRY_LIMIT_BYTES + 1, keys.telemetry(ROBOT)),
-                            (930_000, keys.telemetry(ROBOT)),
-                            (router_mod.cmd_size_limit_bytes() + 1, keys.cmd(ROBOT))):
+    for size_bytes, key in (
+        (router_mod.TELEMETRY_LIMIT_BYTES + 1, keys.telemetry(ROBOT)),
+        (930_000, keys.telemetry(ROBOT)),
+        (router_mod.cmd_size_limit_bytes() + 1, keys.cmd(ROBOT)),
+    ):
         inbox.clear()
         for _ in range(3):
             robot.put(key, bytes(size_bytes))

@@ -86,7 +86,12 @@ def test_recorder_on_the_far_router_hears_the_near_side(mesh, open_as, inbox_fac
     world, near = open_as("world", a), open_as(f"robot-{NEAR}", a)
     everything = inbox_factory()
     _sub = bus.subscribe(open_as("recorder", b), keys.all, everything)
-    for session, key in ((world, keys.truth), (world, keys.clock), (near, keys.telemetry(NEAR)), (near, keys.cmd(NEAR))):
+    for session, key in (
+        (world, keys.truth),
+        (world, keys.clock),
+        (near, keys.telemetry(NEAR)),
+        (near, keys.cmd(NEAR)),
+    ):
         assert warm_up(lambda s=session, k=key: s.put(k, b"x"), everything, key), key
 
 
@@ -104,8 +109,9 @@ def test_liveliness_crosses_the_mesh(mesh, open_as):
     token = bus.alive(far, keys, f"robot/{FAR}")
     _watch = bus.watch_alive(open_as("world", a), keys, on_alive)
     with changed:
-        assert changed.wait_for(lambda: seen.get(f"robot/{FAR}") and seen.get("router") and seen.get("router-1"),
-                                timeout=10), seen
+        assert changed.wait_for(
+            lambda: seen.get(f"robot/{FAR}") and seen.get("router") and seen.get("router-1"), timeout=10
+        ), seen
     token.undeclare()
     with changed:
         assert changed.wait_for(lambda: seen.get(f"robot/{FAR}") is False, timeout=10), seen

@@ -80,8 +80,16 @@ class Run(Lockstep):
         if st == DEAD:
             return
         x, y = self.world.s.xy_m[i]
-        self.lost.append({"robot": k, "tick": self.world.tick, "lost_s": round(self.t_s, 3), "state": st,
-                          "x_m": round(float(x), 3), "y_m": round(float(y), 3)})
+        self.lost.append(
+            {
+                "robot": k,
+                "tick": self.world.tick,
+                "lost_s": round(self.t_s, 3),
+                "state": st,
+                "x_m": round(float(x), 3),
+                "y_m": round(float(y), 3),
+            }
+        )
         self.world.remove(k, "killed")
 
     def count(self, kind: str) -> int:
@@ -93,10 +101,16 @@ class Run(Lockstep):
 
     def holes(self) -> list[dict]:
         """The summary's holes (robots lost while perched, or the base) with their refills so far."""
-        holes = [{k: h[k] for k in ("robot", "lost_s", "x_m", "y_m")} for h in self.lost
-                 if h["state"] == PERCHED or h["robot"] == self.sc.base.id]
-        perches = [(e.sim_time_s, e.robots[0], float(e.detail["x_m"]), float(e.detail["y_m"]))
-                   for e in self.events if e.kind == "perched" and e.robots and "x_m" in e.detail]
+        holes = [
+            {k: h[k] for k in ("robot", "lost_s", "x_m", "y_m")}
+            for h in self.lost
+            if h["state"] == PERCHED or h["robot"] == self.sc.base.id
+        ]
+        perches = [
+            (e.sim_time_s, e.robots[0], float(e.detail["x_m"]), float(e.detail["y_m"]))
+            for e in self.events
+            if e.kind == "perched" and e.robots and "x_m" in e.detail
+        ]
         return summary.refilled(holes, perches, self.sc.agent.swarm.beacon_spacing_m / 2)
 
 

@@ -26,8 +26,26 @@ def test_a_short_run_on_a_generated_floor_measures_what_happened():
 
 def test_the_sweep_verb_writes_its_table_json_and_plot(tmp_path, capsys):
     out = tmp_path / "sweep"
-    assert main(["scenario", "sweep", "office", "--seeds", "2", "--robots", "4", "--duration", "3",
-                 "--jobs", "1", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "scenario",
+                "sweep",
+                "office",
+                "--seeds",
+                "2",
+                "--robots",
+                "4",
+                "--duration",
+                "3",
+                "--jobs",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     data = json.loads((out / "sweep.json").read_text())
     assert data["summary"]["floors"] == 1 and data["floors"][0]["seed"] == 2
     assert (out / "coverage.png").stat().st_size > 5_000

@@ -58,7 +58,18 @@ def test_inprocess_is_the_distributed_lockstep_run(tmp_path):
     recorder) give the very same truth digest as the in-process baseline."""
     out = tmp_path / "run"
     proc = subprocess.run(
-        [sys.executable, "-m", "swarmbed.cli", "run", "paper_corridor", "--duration", "4", "--out", str(out), "--quiet"],
+        [
+            sys.executable,
+            "-m",
+            "swarmbed.cli",
+            "run",
+            "paper_corridor",
+            "--duration",
+            "4",
+            "--out",
+            str(out),
+            "--quiet",
+        ],
         capture_output=True,
         text=True,
         timeout=240,

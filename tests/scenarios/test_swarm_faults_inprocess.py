@@ -45,8 +45,11 @@ def relays(run: Run, k: int) -> list[int]:
 def refill_distances(run: Run) -> dict[int, float]:
     """Each refilled hole: how far from the lost robot's place its replacement perched."""
     where = {e.robots[0]: (e.detail["x_m"], e.detail["y_m"]) for e in run.events if e.kind == "perched"}
-    return {h["robot"]: math.dist(where[h["refilled_by"]], (h["x_m"], h["y_m"]))
-            for h in run.holes() if h["refilled_by"] is not None}
+    return {
+        h["robot"]: math.dist(where[h["refilled_by"]], (h["x_m"], h["y_m"]))
+        for h in run.holes()
+        if h["refilled_by"] is not None
+    }
 
 
 @pytest.mark.timeout(900)
@@ -65,8 +68,14 @@ def test_thirty_percent_of_the_robots_killed_mid_run_and_coverage_still_reaches_
     assert len(beacons) >= 2, state
     assert all(len(relays(run, k)) >= 2 for k in beacons), {k: relays(run, k) for k in beacons}
     assert FLYING in state.values() and LANDED in state.values(), state
-    cut_off = [j for j in run.ids if j not in victims and j != sc.base.id and relays(run, j)
-               and all(i in victims for i in run.brains[j].controller.beacon.logic.hops.neighbours.by_id)]
+    cut_off = [
+        j
+        for j in run.ids
+        if j not in victims
+        and j != sc.base.id
+        and relays(run, j)
+        and all(i in victims for i in run.brains[j].controller.beacon.logic.hops.neighbours.by_id)
+    ]
     assert cut_off, "no beacon loses its every link to the base"
     run.step()  # the kill's tick: they are out
     assert all(run.world.state[run.ids.index(k)] == DEAD for k in victims)
@@ -75,10 +84,12 @@ def test_thirty_percent_of_the_robots_killed_mid_run_and_coverage_still_reaches_
     reached = run.run(lambda r: r.coverage_now >= 0.9, max_s=sc.duration_s)
     holes = run.holes()
     dist = refill_distances(run)
-    print(f"\n{sc.name}: {len(victims)} of {len(sc.robot_ids)} robots {list(victims)} killed at {kill.tick / TICK_HZ:.1f} s"
-          f" ({len(beacons)} beacons); coverage {before:.3f} before, {after:.3f} after, {run.coverage_now:.3f}"
-          f" at {run.t_s:.0f} s; holes (robot, refilled by, after s, at m):"
-          f" {[(h['robot'], h['refilled_by'], h['time_to_refill_s'], round(dist.get(h['robot'], math.nan), 2)) for h in holes]}")
+    print(
+        f"\n{sc.name}: {len(victims)} of {len(sc.robot_ids)} robots {list(victims)} killed at {kill.tick / TICK_HZ:.1f} s"
+        f" ({len(beacons)} beacons); coverage {before:.3f} before, {after:.3f} after, {run.coverage_now:.3f}"
+        f" at {run.t_s:.0f} s; holes (robot, refilled by, after s, at m):"
+        f" {[(h['robot'], h['refilled_by'], h['time_to_refill_s'], round(dist.get(h['robot'], math.nan), 2)) for h in holes]}"
+    )
     assert reached, f"coverage only {run.coverage_now:.3f} after {run.t_s:.0f} s"
     # The report's own verdict on the same layout: killed beacons are DEAD, not perched.
     assert run.cover.fraction(run.beacons_xy()) >= sc.success.coverage_min_frac
@@ -111,8 +122,10 @@ def test_hall_with_twelve_robots_three_perched_beacons_killed_every_hole_refille
     healed = run.run(lambda r: all(h["refilled_by"] is not None for h in r.holes()), max_s=killed_s + 60.0)
     holes = run.holes()
     dist = refill_distances(run)
-    print(f"\nhall, 12 robots: beacons {list(victims)} killed at {killed_s:.2f} s; holes (robot, refilled by, after s,"
-          f" at m): {[(h['robot'], h['refilled_by'], h['time_to_refill_s'], round(dist.get(h['robot'], math.nan), 2)) for h in holes]}")
+    print(
+        f"\nhall, 12 robots: beacons {list(victims)} killed at {killed_s:.2f} s; holes (robot, refilled by, after s,"
+        f" at m): {[(h['robot'], h['refilled_by'], h['time_to_refill_s'], round(dist.get(h['robot'], math.nan), 2)) for h in holes]}"
+    )
     assert len(holes) == 3
     assert healed, holes
     # At its spot: beside the dead robot (it still hangs there), well inside the summary's

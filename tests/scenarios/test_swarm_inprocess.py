@@ -29,8 +29,10 @@ def test_office_reaches_90_percent_coverage_with_20_robots():
     assert len(sc.robot_ids) == 20
     run = Run(sc)
     reached = run.run(lambda r: r.coverage_now >= 0.9, max_s=sc.duration_s)
-    print(f"\noffice: coverage {run.coverage_now:.3f} at {run.t_s:.0f} s, {run.count('perched')} beacons placed,"
-          f" {run.count('crash')} crashes")
+    print(
+        f"\noffice: coverage {run.coverage_now:.3f} at {run.t_s:.0f} s, {run.count('perched')} beacons placed,"
+        f" {run.count('crash')} crashes"
+    )
     assert reached, f"coverage only {run.coverage_now:.3f} after {run.t_s:.0f} s"
     xy = run.beacons_xy()
     gaps = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1)) + np.eye(len(xy)) * 99
@@ -64,9 +66,11 @@ def test_open_hall_forms_a_square_lattice_sees_a_target_and_heals_a_killed_beaco
     xy = run.beacons_xy()
     score = lattice_score(xy)
     seen = [e for e in run.events if e.kind == "target_seen"]
-    print(f"\nhall 12 m: {len(xy)} beacons at {run.t_s:.0f} s, coverage {run.coverage_now:.3f}, lattice psi4"
-          f" {score.psi4:.3f} spacing {score.spacing_m:.2f} m cv {score.spacing_cv:.3f} score {score.score:.3f};"
-          f" target first seen at {seen[0].sim_time_s if seen else None} s")
+    print(
+        f"\nhall 12 m: {len(xy)} beacons at {run.t_s:.0f} s, coverage {run.coverage_now:.3f}, lattice psi4"
+        f" {score.psi4:.3f} spacing {score.spacing_m:.2f} m cv {score.spacing_cv:.3f} score {score.score:.3f};"
+        f" target first seen at {seen[0].sim_time_s if seen else None} s"
+    )
     assert full, f"only {len(xy)} beacons after {run.t_s:.0f} s"
     assert score.psi4 > 0.9 and score.score > 0.75, score
     assert score.spacing_m == pytest.approx(spacing, rel=0.15)
@@ -83,8 +87,10 @@ def test_open_hall_forms_a_square_lattice_sees_a_target_and_heals_a_killed_beaco
     # still hangs there (a killed robot stays where it is perched), so the new one perches
     # beside it: refilled means within half the spacing, the summary's `holes_refilled`.
     centre = xy[0] + spacing
-    victim = min((k for k in run.ids if run.world.state[run.ids.index(k)] == PERCHED),
-                 key=lambda k: math.dist(run.world.s.xy_m[run.ids.index(k)], centre))
+    victim = min(
+        (k for k in run.ids if run.world.state[run.ids.index(k)] == PERCHED),
+        key=lambda k: math.dist(run.world.s.xy_m[run.ids.index(k)], centre),
+    )
     hole = run.world.s.xy_m[run.ids.index(victim)].copy()
     killed_at = run.t_s
     run.kill(victim)
@@ -110,9 +116,11 @@ def test_too_few_robots_redeploy_and_see_more_than_without_redeployment():
     baseline = fixed.cover.seen_fraction
     moving = Run(sc)
     better = moving.run(lambda r: r.cover.seen_fraction > baseline + 0.1, max_s=sc.duration_s)
-    print(f"\noffice_few: area seen {baseline:.3f} without redeployment (settled at {fixed.t_s:.0f} s);"
-          f" {moving.cover.seen_fraction:.3f} with it at {moving.t_s:.0f} s, {moving.count('released')} redeployments,"
-          f" coverage now {moving.coverage_now:.3f}")
+    print(
+        f"\noffice_few: area seen {baseline:.3f} without redeployment (settled at {fixed.t_s:.0f} s);"
+        f" {moving.cover.seen_fraction:.3f} with it at {moving.t_s:.0f} s, {moving.count('released')} redeployments,"
+        f" coverage now {moving.coverage_now:.3f}"
+    )
     assert moving.count("released") > 0
     assert better, f"area seen {moving.cover.seen_fraction:.3f}, not above {baseline:.3f} + 0.1"
     assert moving.count("crash") == 0

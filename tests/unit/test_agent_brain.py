@@ -12,7 +12,18 @@ PAPER = scenario.load("paper_corridor")  # base 0 at x = 0, ceiling beacon 1 at 
 
 
 def sense(k, tick, detections=(), altitude=0.0, ceiling=1.934, flags=wire.FLAG_LANDED, proximity=(3.0,) * 8):
-    return wire.Sense(k, tick, tick * 0.02, [wire.IrDetection(*d) for d in detections], list(proximity), altitude, ceiling, flags, 1.0, 0)
+    return wire.Sense(
+        k,
+        tick,
+        tick * 0.02,
+        [wire.IrDetection(*d) for d in detections],
+        list(proximity),
+        altitude,
+        ceiling,
+        flags,
+        1.0,
+        0,
+    )
 
 
 def rx(sender, tick_sent, packet, dest=2):
@@ -36,7 +47,7 @@ def test_base_answers_a_request_with_beta_and_its_signal():
     base = Runner(scenario.agent_view(PAPER, 0))
     # the explorer 0.7 m ahead of the base: bearing 0 in the base's frame
     d = base.step(sense(0, 10, [(2, 0.7, 0.0, 0.0)]), [rx(2, 9, pk.NavRequest(), dest=0)])
-    (out, info), = sent(d, pk.NavInfo)
+    ((out, info),) = sent(d, pk.NavInfo)
     assert out.dest == 2 and out.medium == wire.Medium.RADIO
     assert len(out.payload) <= 10
     assert info.beta_rad == pytest.approx(0.0, abs=1e-4)
@@ -56,9 +67,10 @@ def test_base_answers_a_request_with_beta_and_its_signal():
 def test_ceiling_beacon_flags_its_signal_as_a_perch():
     beacon = Runner(scenario.agent_view(PAPER, 1))
     d = beacon.step(
-        sense(1, 5, [(2, 1.2, math.pi, -0.8)], ceiling=0.0, flags=wire.FLAG_PERCHED), [rx(2, 4, pk.NavRequest(), dest=1)]
+        sense(1, 5, [(2, 1.2, math.pi, -0.8)], ceiling=0.0, flags=wire.FLAG_PERCHED),
+        [rx(2, 4, pk.NavRequest(), dest=1)],
     )
-    (_, info), = sent(d, pk.NavInfo)
+    ((_, info),) = sent(d, pk.NavInfo)
     assert info.perch and info.nav_m == pytest.approx((2.0, 0.0, 0.0))
 
 
@@ -67,7 +79,7 @@ def test_beacons_announce_themselves():
     every = PAPER.agent.navigation.hello_every_ticks
     hellos = [t for t in range(2 * every) if sent(base.step(sense(0, t), []), pk.BeaconHello)]
     assert len(hellos) == 2
-    (o, hello), = sent(base.step(sense(0, hellos[0]), []), pk.BeaconHello)
+    ((o, hello),) = sent(base.step(sense(0, hellos[0]), []), pk.BeaconHello)
     assert o.dest == wire.BROADCAST and hello.role == wire.Role.BASE
 
 
@@ -84,7 +96,7 @@ def test_explorer_asks_then_takes_off_after_its_launch_time():
     d = ex.step(sense(2, 0, [base_seen()]), [])
     assert d.flags == 0 and not d.tx  # it knows no beacon yet
     d = ex.step(sense(2, 1, [base_seen()]), [rx(0, 0, pk.BeaconHello(int(wire.Role.BASE)))])
-    (o, _), = sent(d, pk.NavRequest)
+    ((o, _),) = sent(d, pk.NavRequest)
     assert o.dest == 0
     launch_tick = round(PAPER.agent.swarm.first_launch_s / 0.02)
     flags = []
@@ -112,8 +124,11 @@ def test_perched_explorer_becomes_a_beacon():
     d = ex.step(sense(2, 100, [], altitude=1.93, ceiling=0.0, flags=wire.FLAG_PERCHED), [])
     assert d.flags == 0
     assert ex.controller.role == wire.Role.BEACON
-    d = ex.step(sense(2, 101, [(3, 1.0, 0.0, -1.0)], ceiling=0.0, flags=wire.FLAG_PERCHED), [rx(3, 100, pk.NavRequest(), dest=2)])
-    (o, info), = sent(d, pk.NavInfo)
+    d = ex.step(
+        sense(2, 101, [(3, 1.0, 0.0, -1.0)], ceiling=0.0, flags=wire.FLAG_PERCHED),
+        [rx(3, 100, pk.NavRequest(), dest=2)],
+    )
+    ((o, info),) = sent(d, pk.NavInfo)
     assert o.dest == 3 and info.beta_rad == pytest.approx(0.0, abs=1e-4)  # a static reference for robot 3
     assert d.telemetry.role == wire.Role.BEACON
 
@@ -139,7 +154,9 @@ def test_land_when_told():
     t = 0
     for t in range(0, 200):  # take off and climb a little (a crude altitude ramp stands in for the world)
         alt = max(0.0, 0.01 * (t - 60))
-        d = ex.step(sense(2, t, [base_seen()], altitude=alt, flags=wire.FLAG_LANDED if alt == 0 else 0), [rx(0, t - 1, info)])
+        d = ex.step(
+            sense(2, t, [base_seen()], altitude=alt, flags=wire.FLAG_LANDED if alt == 0 else 0), [rx(0, t - 1, info)]
+        )
     assert d.telemetry.mode == "waypoint"
     d = ex.step(sense(2, t + 1, [base_seen()], altitude=1.4, flags=0), [rx(0, t, pk.Land())])
     assert d.telemetry.mode == "landing"

@@ -30,7 +30,8 @@ def view(controller="", role="explorer"):
 @pytest.fixture
 def user_module(tmp_path, monkeypatch):
     """A controller module in a folder of its own, on SWARMBED_CONTROLLER_PATH."""
-    (tmp_path / "my_ctl.py").write_text(textwrap.dedent("""
+    (tmp_path / "my_ctl.py").write_text(
+        textwrap.dedent("""
         from swarmbed.agent.controller import Command, Outgoing
         from swarmbed.core import wire
 
@@ -57,7 +58,8 @@ def user_module(tmp_path, monkeypatch):
             def step(self, sense, heard):
                 return Command(pitch_rad=float("nan"), thrust_frac=1.0, flags=wire.CMD_MOTORS_ON,
                                tx=[Outgoing(wire.Medium.RADIO, 3, b"x" * 11)])
-    """))
+    """)
+    )
     monkeypatch.setenv(runner.PATH_ENV, str(tmp_path))
     return tmp_path
 
@@ -90,7 +92,8 @@ def test_errors_name_the_fix(monkeypatch):
 
 
 def test_a_robot_s_own_choice_beats_its_role_s_which_beats_the_agent_s():
-    sc = scenario.loads(textwrap.dedent("""
+    sc = scenario.loads(
+        textwrap.dedent("""
         [agent]
         controller = "a:All"
         [agent.role_controller]
@@ -105,7 +108,8 @@ def test_a_robot_s_own_choice_beats_its_role_s_which_beats_the_agent_s():
         id = 2
         x_m = 2.0
         controller = "mine:Mine"
-    """))
+    """)
+    )
     assert [scenario.agent_view(sc, k).controller for k in (0, 1, 2)] == ["a:All", "e:Explorers", "mine:Mine"]
     # what the run folder keeps loads back the same
     again = scenario.loads(sc.to_toml())
@@ -125,29 +129,40 @@ def test_a_malformed_choice_is_a_config_error():
 # -- what it returns --------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("bad, why", [
-    (None, "expected a swarmbed.agent.controller.Command"),
-    (Command(pitch_rad=math.nan), "pitch_rad = nan"),
-    (Command(roll_rad=math.inf), "roll_rad"),
-    (Command(yaw_rad=2.0), "attitude"),
-    (Command(thrust_frac=-0.1), "thrust_frac"),
-    (Command(flags=1 << 5), "flags"),
-    (Command(flags=wire.CMD_CONTROLLER_FAILED), "flags"),  # the shell's to set, not a controller's
-    (Command(tx=[Outgoing(wire.Medium.RADIO, BROADCAST, b"x" * 11)]), "11 bytes"),
-    (Command(tx=[Outgoing(wire.Medium.RADIO, BROADCAST, b"")]), "0 bytes"),
-    (Command(tx=[Outgoing(wire.Medium.RADIO, -5, b"x")]), "dest"),
-    (Command(tx=[Outgoing(7, BROADCAST, b"x")]), "medium"),
-    (Command(tx=[b"raw"]), "Outgoing packets"),
-    (Command(telemetry={"a": "text"}), "telemetry"),
-])
+@pytest.mark.parametrize(
+    "bad, why",
+    [
+        (None, "expected a swarmbed.agent.controller.Command"),
+        (Command(pitch_rad=math.nan), "pitch_rad = nan"),
+        (Command(roll_rad=math.inf), "roll_rad"),
+        (Command(yaw_rad=2.0), "attitude"),
+        (Command(thrust_frac=-0.1), "thrust_frac"),
+        (Command(flags=1 << 5), "flags"),
+        (Command(flags=wire.CMD_CONTROLLER_FAILED), "flags"),  # the shell's to set, not a controller's
+        (Command(tx=[Outgoing(wire.Medium.RADIO, BROADCAST, b"x" * 11)]), "11 bytes"),
+        (Command(tx=[Outgoing(wire.Medium.RADIO, BROADCAST, b"")]), "0 bytes"),
+        (Command(tx=[Outgoing(wire.Medium.RADIO, -5, b"x")]), "dest"),
+        (Command(tx=[Outgoing(7, BROADCAST, b"x")]), "medium"),
+        (Command(tx=[b"raw"]), "Outgoing packets"),
+        (Command(telemetry={"a": "text"}), "telemetry"),
+    ],
+)
 def test_garbage_is_refused_with_what_is_wrong(bad, why):
     with pytest.raises(runner.ControllerError, match=why.replace("(", r"\(")):
         runner.check(bad)
 
 
 def test_a_good_command_passes_as_it_is():
-    cmd = Command(0.1, -0.1, 0.2, 1.1, wire.CMD_MOTORS_ON, [Outgoing(wire.Medium.IR, 3, b"0123456789")],
-                  mode="m", telemetry={"x": 1.0, "n": 2})
+    cmd = Command(
+        0.1,
+        -0.1,
+        0.2,
+        1.1,
+        wire.CMD_MOTORS_ON,
+        [Outgoing(wire.Medium.IR, 3, b"0123456789")],
+        mode="m",
+        telemetry={"x": 1.0, "n": 2},
+    )
     assert runner.check(cmd) is cmd
 
 
@@ -198,8 +213,10 @@ def test_telemetry_of_a_user_controller_on_the_telemetry_cycles(user_module):
 
 
 def test_in_process_loads_the_scenario_s_controllers_and_overrides_them(user_module):
-    sc = scenario.loads('duration_s = 0.2\n[[robots]]\nid = 0\nrole = "base"\n[[robots]]\nid = 1\nx_m = 1.0\n'
-                        '[agent]\ncontroller = "my_ctl:Hover"')
+    sc = scenario.loads(
+        'duration_s = 0.2\n[[robots]]\nid = 0\nrole = "base"\n[[robots]]\nid = 1\nx_m = 1.0\n'
+        '[agent]\ncontroller = "my_ctl:Hover"'
+    )
     sim = Lockstep(sc)
     assert {type(r.controller).__name__ for r in sim.brains.values()} == {"Hover"}
     assert type(Lockstep(sc, "paper").brains[1].controller) is PaperController

@@ -45,7 +45,8 @@ def test_flags():
 
 
 @pytest.mark.parametrize(
-    "payload", [b"", b"\x00", b"\x09", b"\x02\x00", b"\x01\x00", pk.NavInfo(0, (0, 0, 0)).encode() + b"\x00", b"\xff" * 10]
+    "payload",
+    [b"", b"\x00", b"\x09", b"\x02\x00", b"\x01\x00", pk.NavInfo(0, (0, 0, 0)).encode() + b"\x00", b"\xff" * 10],
 )
 def test_garbage_raises_packet_error(payload):
     with pytest.raises(pk.PacketError):

@@ -8,7 +8,15 @@ from swarmbed.tools import bench
 
 
 def test_cost_per_robot_tick_sums_the_agents_and_ignores_unknown_processes():
-    cpu_s = {"world": 1.0, "radio": 0.5, "router": 2.0, "recorder": 0.25, "robot-0": 3.0, "robot-17": 1.0, "viewer": 9.0}
+    cpu_s = {
+        "world": 1.0,
+        "radio": 0.5,
+        "router": 2.0,
+        "recorder": 0.25,
+        "robot-0": 3.0,
+        "robot-17": 1.0,
+        "viewer": 9.0,
+    }
     per = bench.cost_per_robot_tick(cpu_s, ticks=100, robots=4)  # 400 robot-ticks
     assert per["world"] == pytest.approx(2500.0)
     assert per["agents"] == pytest.approx(10_000.0)
@@ -21,9 +29,18 @@ def _row(n: int, rtf: float | None) -> dict:
     per = {k: 10.0 * n for k in bench.KINDS}
     per["total"] = sum(per.values())
     return {
-        "robots": n, "clock": "lockstep", "realtime_factor": rtf, "ticks_on_time_frac": 1.0, "latency_p50_ms": 1.5,
-        "latency_p99_ms": 9.0, "cpu_us_per_robot_tick": per, "rss_mb_per_agent_mean": 50.0, "router_msgs_per_s": 1e4,
-        "radio_packets_per_s": 12.0, "inprocess_us_per_robot_tick": 100.0, "distributed_over_inprocess": 5.0,
+        "robots": n,
+        "clock": "lockstep",
+        "realtime_factor": rtf,
+        "ticks_on_time_frac": 1.0,
+        "latency_p50_ms": 1.5,
+        "latency_p99_ms": 9.0,
+        "cpu_us_per_robot_tick": per,
+        "rss_mb_per_agent_mean": 50.0,
+        "router_msgs_per_s": 1e4,
+        "radio_packets_per_s": 12.0,
+        "inprocess_us_per_robot_tick": 100.0,
+        "distributed_over_inprocess": 5.0,
         "load_avg": [1.0, 2.5],
     }
 

@@ -46,9 +46,12 @@ def test_gating_all_rounds_in_one_pass_draws_and_decides_as_round_by_round():
     medium = rng.integers(0, 2, packets)
     recipient = rng.random((packets, n)) < 0.9
     common = dict(
-        walls_crossed=rng.integers(0, 3, (packets, n)), receiver_alive=rng.random(n) < 0.9,
-        blackout=rng.random((packets, n)) < 0.1, partitioned=rng.random((packets, n)) < 0.1,
-        loss_p=np.full((packets, n), 0.3), params=params,
+        walls_crossed=rng.integers(0, 3, (packets, n)),
+        receiver_alive=rng.random(n) < 0.9,
+        blackout=rng.random((packets, n)) < 0.1,
+        partitioned=rng.random((packets, n)) < 0.1,
+        loss_p=np.full((packets, n), 0.3),
+        params=params,
     )
 
     one = np.random.default_rng(7)
@@ -61,9 +64,13 @@ def test_gating_all_rounds_in_one_pass_draws_and_decides_as_round_by_round():
     parts = []
     for k in range(4):
         rows = rounds == k
-        sub = {key: (v[rows] if isinstance(v, np.ndarray) and v.shape[:1] == (packets,) else v) for key, v in common.items()}
-        parts.append(gate(medium=medium[rows], recipient=recipient[rows], distance_m=distance[rows],
-                          u=u_rounds[rows], **sub))
+        sub = {
+            key: (v[rows] if isinstance(v, np.ndarray) and v.shape[:1] == (packets,) else v)
+            for key, v in common.items()
+        }
+        parts.append(
+            gate(medium=medium[rows], recipient=recipient[rows], distance_m=distance[rows], u=u_rounds[rows], **sub)
+        )
     assert np.array_equal(whole, np.concatenate(parts))
 
 
@@ -79,9 +86,16 @@ def test_the_gate_keeps_the_precedence_of_its_reasons():
     partitioned = np.array([[False, False, False, False, False, True, False, False, False, False]])
     u = np.array([[0.9, 0.9, 0.9, 0.9, 0.9, 0.9, 0.1, 0.9, 0.9, 0.1]])
     reasons = gate(
-        medium=np.array([Medium.RADIO]), recipient=np.array([[False] + [True] * 9]), distance_m=distance,
-        walls_crossed=walls, receiver_alive=alive, blackout=blackout, partitioned=partitioned,
-        loss_p=np.full((1, 10), 0.5), u=u, params=params,
+        medium=np.array([Medium.RADIO]),
+        recipient=np.array([[False] + [True] * 9]),
+        distance_m=distance,
+        walls_crossed=walls,
+        receiver_alive=alive,
+        blackout=blackout,
+        partitioned=partitioned,
+        loss_p=np.full((1, 10), 0.5),
+        u=u,
+        params=params,
     )
     assert reasons.tolist() == [[12, 1, 2, 3, 4, 5, 6, 0, 1, 3]]
 

@@ -25,7 +25,9 @@ def mode(path) -> int:
 
 def test_every_process_has_a_user_and_passwords_are_fresh(scenario):
     a, b = credentials.generate(scenario), credentials.generate(scenario)
-    assert set(a) == {"router", "world", "radio", "recorder", "control", "viewer"} | {f"robot-{k}" for k in scenario.robot_ids}
+    assert set(a) == {"router", "world", "radio", "recorder", "control", "viewer"} | {
+        f"robot-{k}" for k in scenario.robot_ids
+    }
     assert all(len(p) >= 32 for p in a.values())
     assert len(set(a.values())) == len(a), "two users share a password"
     assert not set(a.values()) & set(b.values()), "a second run reuses a password"
@@ -94,7 +96,9 @@ def _rules_for(acl, user):
 
 
 def _allowed(acl, user, message, flow):
-    return sorted(k for r in _rules_for(acl, user) if message in r["messages"] and flow in r["flows"] for k in r["key_exprs"])
+    return sorted(
+        k for r in _rules_for(acl, user) if message in r["messages"] and flow in r["flows"] for k in r["key_exprs"]
+    )
 
 
 def test_acl_is_default_deny_and_a_robot_gets_only_its_own_keys(scenario):
@@ -141,7 +145,9 @@ def test_tx_size_limit_passes_every_legal_tx_and_little_more(scenario):
     widest_legal = wire.encode(wire.Tx(tick=2**64 - 1, medium=wire.Medium.IR, dest=65_000, payload=bytes(n)), 2**32 - 1)
     assert len(widest_legal) <= limit <= len(widest_legal) + router.LPF_SLACK_BYTES
     # the most a sender can smuggle past the filter, with the narrowest other fields
-    smallest = [p for p in range(n, n + 64) if len(wire.encode(wire.Tx(tick=0, medium=0, dest=0, payload=bytes(p)))) <= limit]
+    smallest = [
+        p for p in range(n, n + 64) if len(wire.encode(wire.Tx(tick=0, medium=0, dest=0, payload=bytes(p)))) <= limit
+    ]
     assert n <= max(smallest) <= n + 20
     lpf = router.low_pass_filter(scenario, "r")[0]
     assert lpf["key_exprs"] == [Keys("r").tx("*")] and lpf["size_limit"] == limit and lpf["flows"] == ["ingress"]

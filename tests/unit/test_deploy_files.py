@@ -94,17 +94,49 @@ def test_services_commands_and_network(corridor, tmp_path):
             assert svc["depends_on"]["router"] == {"condition": "service_healthy"}
             assert svc["networks"] == ["swarm"]  # only the router is reachable from the host
     world = spec["services"]["world"]["command"]
-    assert world == ["world", "--scenario", "/run/scenario.toml", "--run", "t1", "--connect", "tcp/router:7447",
-                     "--secret", "/run/secrets/world.json", "--out", "/run"]
+    assert world == [
+        "world",
+        "--scenario",
+        "/run/scenario.toml",
+        "--run",
+        "t1",
+        "--connect",
+        "tcp/router:7447",
+        "--secret",
+        "/run/secrets/world.json",
+        "--out",
+        "/run",
+    ]
     assert spec["services"]["recorder"]["command"][0] == "record"
     router = spec["services"]["router"]["command"]
-    assert router == ["router", "--scenario", "/run/scenario.toml", "--run", "t1", "--credentials",
-                      "/run/secrets/credentials.json", "--listen", "tcp/0.0.0.0:7447", "--index", "0"]
+    assert router == [
+        "router",
+        "--scenario",
+        "/run/scenario.toml",
+        "--run",
+        "t1",
+        "--credentials",
+        "/run/secrets/credentials.json",
+        "--listen",
+        "tcp/0.0.0.0:7447",
+        "--index",
+        "0",
+    ]
     assert spec["services"]["router"]["ports"] == ["127.0.0.1::7447"]
     for k in ids:
         assert spec["services"][f"robot-{k}"]["command"] == [
-            "agent", "--id", str(k), "--scenario", "/run/scenario.toml", "--run", "t1",
-            "--connect", "tcp/router:7447", "--secret", f"/run/secrets/robot-{k}.json"]
+            "agent",
+            "--id",
+            str(k),
+            "--scenario",
+            "/run/scenario.toml",
+            "--run",
+            "t1",
+            "--connect",
+            "tcp/router:7447",
+            "--secret",
+            f"/run/secrets/robot-{k}.json",
+        ]
         assert spec["services"][f"robot-{k}"]["labels"]["swarmbed.robot"] == str(k)
     assert set(spec["services"]["world"]["depends_on"]) == {"router", "recorder", "radio"}
     assert spec["x-swarmbed"]["run"] == "t1" and spec["x-swarmbed"]["run_dir"] == str(rd.path.resolve())
@@ -161,8 +193,10 @@ def test_two_zones_mesh_the_routers(corridor, tmp_path):
     assert r1[r1.index("--connect") + 1] == "tcp/router:7447"
     assert r1[r1.index("--index") + 1] == "1"
     assert "--connect" not in spec["services"]["router"]["command"]
-    zone_of = {k: spec["services"][f"robot-{k}"]["command"][spec["services"][f"robot-{k}"]["command"].index("--connect") + 1]
-               for k in sc.robot_ids}
+    zone_of = {
+        k: spec["services"][f"robot-{k}"]["command"][spec["services"][f"robot-{k}"]["command"].index("--connect") + 1]
+        for k in sc.robot_ids
+    }
     assert sorted(zone_of.values()) == ["tcp/router-1:7447"] * 3 + ["tcp/router:7447"] * 3
     assert spec["services"]["router-1"]["networks"] == ["swarm"]  # only zone 0 is published
 
@@ -184,8 +218,28 @@ def test_zones_refuse_nonsense():
 def test_write_compose_and_cli(tmp_path):
     out = tmp_path / "run"
     file = tmp_path / "c" / "compose.yaml"
-    assert main(["deploy", "compose", "minimal", "--robots", "3", "--seed", "7", "--duration", "2",
-                 "-o", str(file), "--out", str(out), "--image", "swarmbed:test"]) == 0
+    assert (
+        main(
+            [
+                "deploy",
+                "compose",
+                "minimal",
+                "--robots",
+                "3",
+                "--seed",
+                "7",
+                "--duration",
+                "2",
+                "-o",
+                str(file),
+                "--out",
+                str(out),
+                "--image",
+                "swarmbed:test",
+            ]
+        )
+        == 0
+    )
     spec = yaml.safe_load(file.read_text())
     assert validate.validate_compose(spec) == []
     assert {f"robot-{k}" for k in range(3)} <= set(spec["services"])
@@ -262,7 +316,8 @@ def test_shipped_manifests_are_valid_and_current(tmp_path):
         return docs
 
     assert without_meta(shipped) == without_meta(fresh), (
-        "data/k8s/swarmbed.yaml is stale: regenerate it as data/k8s/README.md says")
+        "data/k8s/swarmbed.yaml is stale: regenerate it as data/k8s/README.md says"
+    )
 
 
 def test_debian_mirror_from_apt_sources(tmp_path):
@@ -309,8 +364,7 @@ def test_runtime_requirements_pin_the_venv():
 def test_image_pins_come_from_the_lock(tmp_path):
     lock = tmp_path / "constraints.txt"
     lock.write_text("# a lock\nNumPy==1.0.0\neclipse_zenoh==0.9  # old\n")
-    assert image.locked_pins(["numpy==2.4.6", "eclipse-zenoh==1.10.2"], lock) == [
-        "numpy==1.0.0", "eclipse-zenoh==0.9"]
+    assert image.locked_pins(["numpy==2.4.6", "eclipse-zenoh==1.10.2"], lock) == ["numpy==1.0.0", "eclipse-zenoh==0.9"]
     with pytest.raises(DeployError, match="no pin for scipy.*make lock"):
         image.locked_pins(["scipy==1.17.1"], lock)
     # the shipped lock names every runtime dependency of the image
@@ -325,13 +379,19 @@ def test_fault_plan_is_the_launchers(tmp_path):
     from swarmbed.core.scenario import Fault
     from swarmbed.tools.launcher import LocalRun
 
-    sc = load("minimal").with_robot_count(6).replace(faults=(
-        Fault(time_s=1.0, kind="kill", robots=(1,)),
-        Fault(time_s=2.0, kind="freeze", fraction=0.5, duration_s=1.5),
-        Fault(time_s=3.0, kind="restart", robots=(2,)),
-        Fault(time_s=1.0, kind="radio_blackout", robots=(3,), duration_s=1.0),
-        Fault(time_s=4.0, kind="kill", fraction=0.5),
-    ))
+    sc = (
+        load("minimal")
+        .with_robot_count(6)
+        .replace(
+            faults=(
+                Fault(time_s=1.0, kind="kill", robots=(1,)),
+                Fault(time_s=2.0, kind="freeze", fraction=0.5, duration_s=1.5),
+                Fault(time_s=3.0, kind="restart", robots=(2,)),
+                Fault(time_s=1.0, kind="radio_blackout", robots=(3,), duration_s=1.0),
+                Fault(time_s=4.0, kind="kill", fraction=0.5),
+            )
+        )
+    )
     plan = containers.fault_plan(sc)
     assert [(p.tick, p.kind) for p in plan] == [(50, "kill"), (100, "freeze"), (150, "restart"), (200, "kill")]
     assert plan[0].robots == (1,) and plan[2].robots == (2,) and plan[2].end_tick == 150 + 50
@@ -343,8 +403,6 @@ def test_fault_plan_is_the_launchers(tmp_path):
     assert LocalRun(sc, tmp_path / "local", listen="tcp/127.0.0.1:1").plan == plan
 
 
-
-
 def test_the_wheel_ships_every_module_and_scenario_and_finds_them_installed(tmp_path):
     """What the project's wheel installs — setuptools' build_py makes its contents; run here
     offline on the clean copy `build_project_wheel` makes — holds every module of the
@@ -353,21 +411,36 @@ def test_the_wheel_ships_every_module_and_scenario_and_finds_them_installed(tmp_
     src = tmp_path / "src"
     shutil.copytree(image.CHECKOUT, src, ignore=image.SOURCE_IGNORE, symlinks=True)
     lib = tmp_path / "site-packages"
-    out = subprocess.run([sys.executable, "-c", "import setuptools; setuptools.setup()", "-q", "build_py",
-                          "-d", str(lib)], cwd=src, capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-c", "import setuptools; setuptools.setup()", "-q", "build_py", "-d", str(lib)],
+        cwd=src,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     built = {p.relative_to(lib).as_posix() for p in lib.rglob("*") if p.is_file()}
     scenarios = sorted(p.name for p in (image.CHECKOUT / "scenarios").glob("*.toml"))
     assert "hall.toml" in scenarios
     assert {f"swarmbed/scenarios/{n}" for n in scenarios} <= built, sorted(built)[:20]
     modules = {p.relative_to(src).as_posix() for p in (src / "swarmbed").rglob("*.py")}
-    assert len(modules) > 80 and modules - built == set()  # pyproject.toml lists the packages: a new one must be added there
+    assert (
+        len(modules) > 80 and modules - built == set()
+    )  # pyproject.toml lists the packages: a new one must be added there
     assert {name.split("/")[0] for name in built} == {"swarmbed"}  # one top-level package: no `agent` in site-packages
 
-    probe = ("import swarmbed, swarmbed.core.scenario as s; print(swarmbed.__file__); print(s.SCENARIO_DIR); "
-             "print(s.load('hall').name, len(s.load('paper_corridor.toml').robots))")
-    run = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, capture_output=True, text=True, timeout=120,
-                         env={**os.environ, "PYTHONPATH": str(lib)})
+    probe = (
+        "import swarmbed, swarmbed.core.scenario as s; print(swarmbed.__file__); print(s.SCENARIO_DIR); "
+        "print(s.load('hall').name, len(s.load('paper_corridor.toml').robots))"
+    )
+    run = subprocess.run(
+        [sys.executable, "-c", probe],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONPATH": str(lib)},
+    )
     assert run.returncode == 0, run.stderr[-2000:]
     where, folder, loaded = run.stdout.split("\n")[:3]
     assert Path(where).is_relative_to(lib)  # the installed copy, not the checkout's
@@ -385,8 +458,9 @@ def _controllers(tmp_path, name="my_controllers"):
 def test_a_controller_folder_is_mounted_read_only_in_the_robots_alone(corridor, tmp_path):
     ctl = _controllers(tmp_path)
     target = f"/mnt/swarmbed/controllers/{ctl.name}"
-    rd, spec = _compose(corridor, tmp_path, controller_paths=[ctl],
-                        image_controller_path="/opt/swarmbed/controllers/baked")
+    rd, spec = _compose(
+        corridor, tmp_path, controller_paths=[ctl], image_controller_path="/opt/swarmbed/controllers/baked"
+    )
     assert validate.validate_compose(spec) == []
     for name, svc in spec["services"].items():
         mounts = [v for v in svc.get("volumes", []) if v.startswith(f"{ctl}:")]
@@ -416,8 +490,24 @@ def test_controller_folders_that_cannot_be_mounted_are_refused(corridor, tmp_pat
 def test_deploy_compose_controller_path_from_the_command_line(tmp_path):
     ctl = _controllers(tmp_path)
     out = tmp_path / "run"
-    assert main(["deploy", "compose", "minimal", "--robots", "2", "--out", str(out), "--image", "swarmbed:none-such",
-                 "--controller-path", str(ctl)]) == 0
+    assert (
+        main(
+            [
+                "deploy",
+                "compose",
+                "minimal",
+                "--robots",
+                "2",
+                "--out",
+                str(out),
+                "--image",
+                "swarmbed:none-such",
+                "--controller-path",
+                str(ctl),
+            ]
+        )
+        == 0
+    )
     spec = yaml.safe_load((out / "compose.yaml").read_text())
     robot = spec["services"]["robot-1"]
     assert f"{ctl.resolve()}:/mnt/swarmbed/controllers/my_controllers:ro" in robot["volumes"]
@@ -432,8 +522,12 @@ def test_a_stack_mounts_the_controller_folder_in_its_robot_tasks(tmp_path):
     sc = load("minimal").with_robot_count(3)
     rd = rundir.prepare(sc, tmp_path / "run", "s1")
     spec = stack.stack_spec(sc, rd, image="swarmbed:test", nodes=["h0"], controller_paths=[ctl])
-    bind = {"type": "bind", "source": str(ctl.resolve()), "target": "/mnt/swarmbed/controllers/my_controllers",
-            "read_only": True}
+    bind = {
+        "type": "bind",
+        "source": str(ctl.resolve()),
+        "target": "/mnt/swarmbed/controllers/my_controllers",
+        "read_only": True,
+    }
     for name, svc in spec["services"].items():
         if name.startswith("robot-"):
             assert bind in svc["volumes"], name

@@ -69,7 +69,8 @@ def test_a_partition_targets_the_robots_of_its_groups():
 
 def test_the_schedule_is_in_ticks_in_start_order_with_ends():
     sc = swarm(
-        5, 1,
+        5,
+        1,
         Fault(time_s=2.0, kind="radio_blackout", robots=(1,), duration_s=0.5),
         Fault(time_s=1.0, kind="restart", robots=(2,)),
         Fault(time_s=1.0, kind="freeze", robots=(3,), duration_s=0.3),
@@ -114,8 +115,15 @@ def test_a_bad_fault_says_which_entry_and_how_to_fix_it(fault, says):
 
 def test_the_event_detail_has_one_shape_for_every_owner():
     d = faults.detail("partition", live=True, end_tick=None, control_id="ab12", groups="[[0], [1]]", sensor=None)
-    assert d == {"fault": "partition", "active": 1, "live": 1, "index": -1, "end_tick": -1,
-                 "control_id": "ab12", "groups": "[[0], [1]]"}
+    assert d == {
+        "fault": "partition",
+        "active": 1,
+        "live": 1,
+        "index": -1,
+        "end_tick": -1,
+        "control_id": "ab12",
+        "groups": "[[0], [1]]",
+    }
     wire.encode(wire.Event(0, 0.0, "radio", "fault", [0, 1], d))  # fits the wire's detail type
 
 
@@ -138,8 +146,10 @@ def test_a_live_order_carries_an_id_and_what_its_owner_needs():
     s = fault_cli.control_message(_args("sensor_failure", "--robots", "4", "--sensor", "ir", "--corrupt"))
     assert (s.params["sensor"], s.params["corrupt"], s.params["active"]) == ("ir", 1, 1)
     assert wire.decode(wire.encode(s), wire.Control) == s
-    assert fault_cli.control_message(_args("kill", "--robots", "1")).params["id"] != fault_cli.control_message(
-        _args("kill", "--robots", "1")).params["id"]
+    assert (
+        fault_cli.control_message(_args("kill", "--robots", "1")).params["id"]
+        != fault_cli.control_message(_args("kill", "--robots", "1")).params["id"]
+    )
 
 
 @pytest.mark.parametrize(
@@ -205,8 +215,12 @@ def test_only_process_faults_are_the_launchers():
 
 
 def _track(ticks, states, x, y):
-    return SimpleNamespace(tick=np.asarray(ticks), state=np.asarray(states, dtype=np.int8),
-                           x_m=np.asarray(x, dtype=float), y_m=np.asarray(y, dtype=float))
+    return SimpleNamespace(
+        tick=np.asarray(ticks),
+        state=np.asarray(states, dtype=np.int8),
+        x_m=np.asarray(x, dtype=float),
+        y_m=np.asarray(y, dtype=float),
+    )
 
 
 def _ev(tick, source, kind, robots, **detail):
@@ -218,10 +232,12 @@ S = wire.RobotState
 
 def test_a_hole_is_refilled_by_the_first_perch_near_it_after_the_loss():
     holes = [{"robot": 1, "lost_s": 10.0, "x_m": 4.0, "y_m": 0.0}, {"robot": 2, "lost_s": 12.0, "x_m": 8.0, "y_m": 0.0}]
-    perches = [(5.0, 7, 4.0, 0.0),  # before the loss: not a refill
-               (20.0, 8, 5.5, 0.5),  # 1.58 m away: refills robot 1's hole
-               (15.0, 9, 6.05, 1.0),  # 2.2 m and more from both: too far
-               (30.0, 10, 4.2, 0.0)]  # robot 1's hole is already refilled; robot 2's is 3.8 m off
+    perches = [
+        (5.0, 7, 4.0, 0.0),  # before the loss: not a refill
+        (20.0, 8, 5.5, 0.5),  # 1.58 m away: refills robot 1's hole
+        (15.0, 9, 6.05, 1.0),  # 2.2 m and more from both: too far
+        (30.0, 10, 4.2, 0.0),
+    ]  # robot 1's hole is already refilled; robot 2's is 3.8 m off
     out = refilled(holes, perches, radius_m=2.0)
     assert [(h["robot"], h["refilled_by"], h["time_to_refill_s"]) for h in out] == [(1, 8, 10.0), (2, None, None)]
 
@@ -314,6 +330,7 @@ class Recorded:
         def call(robots):
             self.calls.append((action, list(robots)))
             return getattr(self.robots, action)(robots)
+
         return call
 
     def proc(self, k):
@@ -370,9 +387,13 @@ def _live(kind, robots, duration=None, cid="c"):
 
 
 def test_the_runner_does_the_schedule_at_its_ticks_and_thaws_on_the_wall_clock(robots):
-    sc = swarm(4, 1, Fault(time_s=0.1, kind="freeze", robots=(2,), duration_s=0.3),
-               Fault(time_s=0.2, kind="kill", robots=(1,)),
-               Fault(time_s=0.4, kind="restart", robots=(3,), duration_s=1.0))
+    sc = swarm(
+        4,
+        1,
+        Fault(time_s=0.1, kind="freeze", robots=(2,), duration_s=0.3),
+        Fault(time_s=0.2, kind="kill", robots=(1,)),
+        Fault(time_s=0.4, kind="restart", robots=(3,), duration_s=1.0),
+    )
     log = Log()
     runner = fault_cli.FaultRunner(robots, faults.schedule(sc, fault_cli.SCHEDULED_KINDS), log).start()
     old3 = robots.proc(3).pid
@@ -391,11 +412,21 @@ def test_the_runner_does_the_schedule_at_its_ticks_and_thaws_on_the_wall_clock(r
         done = runner.close()
     assert robots.calls == [("freeze", [2]), ("kill", [1]), ("thaw", [2]), ("kill", [3]), ("respawn", [3])]
     assert [(d["action"], d["tick"], d["live"], d.get("active", True)) for d in done] == [
-        ("freeze", 5, False, True), ("kill", 10, False, True), ("freeze", 10, False, False), ("restart", 20, False, True)]
+        ("freeze", 5, False, True),
+        ("kill", 10, False, True),
+        ("freeze", 10, False, False),
+        ("restart", 20, False, True),
+    ]
     assert done[1]["exit_codes"] == {"1": -9} and done[3]["end_tick"] == 20 + 50
     assert runner.restarts == {3: 1} and runner.state == {1: "dead"}
     ev = log.events[0]
-    assert (ev.source, ev.kind, ev.sim_time_s, ev.detail["index"], ev.detail["frozen_s"]) == ("launcher", "fault", 0.1, 0, 0.3)
+    assert (ev.source, ev.kind, ev.sim_time_s, ev.detail["index"], ev.detail["frozen_s"]) == (
+        "launcher",
+        "fault",
+        0.1,
+        0,
+        0.3,
+    )
 
 
 def test_the_runner_does_live_orders_at_the_last_tick_and_undoes_them_after_their_duration(robots):
@@ -408,16 +439,28 @@ def test_the_runner_does_live_orders_at_the_last_tick_and_undoes_them_after_thei
         runner.on_control(_live("freeze", [1, 2], 0.2, "f"))
         runner.on_control(_live("freeze", [2], None, "f2"))  # frozen already: nothing to do
         runner.on_control(_live("restart", [3], 0.2, "r"))
-        assert log.wait(5) == [("freeze", 40, [1, 2], 1), ("freeze", 40, [2], 1), ("restart", 40, [3], 1),
-                               ("freeze", 40, [1, 2], 0), ("restart", 40, [3], 0)]
+        assert log.wait(5) == [
+            ("freeze", 40, [1, 2], 1),
+            ("freeze", 40, [2], 1),
+            ("restart", 40, [3], 1),
+            ("freeze", 40, [1, 2], 0),
+            ("restart", 40, [3], 0),
+        ]
         assert robots.proc(3).poll() is None and robots.stopped(1, False)
         runner.on_control(_live("restart", [4]))  # killed and back at once
         runner.on_control(_live("kill", [4], None, "k"))
         assert log.wait(7)[5:] == [("restart", 40, [4], 1), ("kill", 40, [4], 1)]
     finally:
         done = runner.close()
-    assert robots.calls == [("freeze", [1, 2]), ("kill", [3]), ("thaw", [1, 2]), ("respawn", [3]),
-                            ("kill", [4]), ("respawn", [4]), ("kill", [4])]
+    assert robots.calls == [
+        ("freeze", [1, 2]),
+        ("kill", [3]),
+        ("thaw", [1, 2]),
+        ("respawn", [3]),
+        ("kill", [4]),
+        ("respawn", [4]),
+        ("kill", [4]),
+    ]
     assert [e.detail["control_id"] for e in log.events] == ["f", "f2", "r", "f", "r", "c", "k"]
     assert all(e.detail["live"] == 1 for e in log.events) and log.events[0].detail["duration_s"] == 0.2
     assert done[-1]["exit_codes"] == {"4": -9} and runner.restarts == {3: 1, 4: 1}

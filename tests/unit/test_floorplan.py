@@ -33,7 +33,7 @@ def test_spaces_tile_the_floor_and_keep_their_sizes(seed):
     w, h = f.size_m
     assert math.isclose(f.free_area_m2, w * h, rel_tol=1e-9)  # the spaces tile the floor...
     for i, a in enumerate(f.spaces):
-        for b in f.spaces[i + 1:]:
+        for b in f.spaces[i + 1 :]:
             assert _overlap(a.rect, b.rect) < 1e-9, (a.name, b.name)  # ...without overlapping
     lo, hi = floorplan.ROOM_SIDE_M
     corridor = next(s for s in f.spaces if s.kind == "corridor")
@@ -54,8 +54,11 @@ def test_every_room_opens_onto_the_corridor_through_its_door(seed):
     through the door, and the room is closed elsewhere: a straight line to the corridor from
     every point of the room's corridor wall but the door crosses a wall."""
     f = floorplan.generate(seed)
-    walls = np.array(f.walls + ((0, 0, f.size_m[0], 0), (f.size_m[0], 0, *f.size_m),
-                                (*f.size_m, 0, f.size_m[1]), (0, f.size_m[1], 0, 0)), dtype=float)
+    walls = np.array(
+        f.walls
+        + ((0, 0, f.size_m[0], 0), (f.size_m[0], 0, *f.size_m), (*f.size_m, 0, f.size_m[1]), (0, f.size_m[1], 0, 0)),
+        dtype=float,
+    )
     corridor = next(s for s in f.spaces if s.kind == "corridor").rect
     cy = (corridor[1] + corridor[3]) / 2
     xs = np.linspace(corridor[0] + 0.05, corridor[2] - 0.05, 2000)

@@ -29,8 +29,19 @@ def test_bad_durations_are_refused(text):
         cli_types.duration(text)
 
 
-@pytest.mark.parametrize("text", ["foo/bar", "tcp/127.0.0.1", "tcp/127.0.0.1:0", "tcp/127.0.0.1:70000",
-                                  "tcp/:7447", "http/127.0.0.1:80", "tcp/bad host:7447", "127.0.0.1:7447"])
+@pytest.mark.parametrize(
+    "text",
+    [
+        "foo/bar",
+        "tcp/127.0.0.1",
+        "tcp/127.0.0.1:0",
+        "tcp/127.0.0.1:70000",
+        "tcp/:7447",
+        "http/127.0.0.1:80",
+        "tcp/bad host:7447",
+        "127.0.0.1:7447",
+    ],
+)
 def test_bad_endpoints_are_refused(text):
     with pytest.raises(argparse.ArgumentTypeError):
         cli_types.endpoint(text)
@@ -75,7 +86,7 @@ def test_listen_on_a_port_in_use_is_refused():
     launcher.check_listen(f"tcp/127.0.0.1:{port}")
 
 
-MINIMAL = (load("minimal").to_toml())
+MINIMAL = load("minimal").to_toml()
 
 
 @pytest.mark.parametrize("name", ["../escape", "a/b", "x" * 300, "", ".hidden", "two words"])

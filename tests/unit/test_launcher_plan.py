@@ -16,11 +16,16 @@ def parse(*argv: str) -> argparse.Namespace:
 
 
 def test_a_sweep_plans_one_folder_per_point_and_trial(tmp_path):
-    out, runs = launcher.plan_runs(parse("minimal", "--robots", "2,3", "--launch-interval", "5", "--trials", "2",
-                                         "--out", str(tmp_path)))
+    out, runs = launcher.plan_runs(
+        parse("minimal", "--robots", "2,3", "--launch-interval", "5", "--trials", "2", "--out", str(tmp_path))
+    )
     assert out == tmp_path
     assert [p.relative_to(tmp_path).as_posix() for p, _ in runs] == [
-        "robots-2_li-5/trial-01", "robots-2_li-5/trial-02", "robots-3_li-5/trial-01", "robots-3_li-5/trial-02"]
+        "robots-2_li-5/trial-01",
+        "robots-2_li-5/trial-02",
+        "robots-3_li-5/trial-01",
+        "robots-3_li-5/trial-02",
+    ]
     assert [(len(sc.robot_ids), sc.seed) for _, sc in runs] == [(2, 1), (2, 2), (3, 1), (3, 2)]
 
 

@@ -19,8 +19,14 @@ def test_nan_telemetry_terms_read_back_as_nan(tmp_path):
     keys = wire.Keys("nan")
     path = tmp_path / "run.mcap"
     with open(path, "wb") as f:
-        rec = Recorder(f, run="nan", scenario=sc, scenario_toml=sc.to_toml(),
-                       versions={"swarmbed": "test", "python": sys.version.split()[0]}, start_ns=T0_NS)
+        rec = Recorder(
+            f,
+            run="nan",
+            scenario=sc,
+            scenario_toml=sc.to_toml(),
+            versions={"swarmbed": "test", "python": sys.version.split()[0]},
+            start_ns=T0_NS,
+        )
         for tick in range(3):
             value = float("nan") if tick == 1 else float(tick)
             tele = wire.Telemetry(1, tick, 2, "waypoint", 0, [float("inf"), 0.0, 1.0], -1, -1, -1, {"dir": value})

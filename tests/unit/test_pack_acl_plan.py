@@ -44,7 +44,8 @@ def test_a_packs_user_is_granted_exactly_its_robots_keys():
     grants = router._grants(keys, sc)
     g = grants["pack-1"]
     assert set(g["publish"]) == {keys.cmd(k) for k in (3, 4, 5)} | {keys.tx(k) for k in (3, 4, 5)} | {
-        keys.telemetry(k) for k in (3, 4, 5)}
+        keys.telemetry(k) for k in (3, 4, 5)
+    }
     assert set(g["subscribe"]) == {keys.sense(k) for k in (3, 4, 5)} | {keys.rx(k) for k in (3, 4, 5)} | {keys.clock}
     assert set(g["token"]) == {keys.alive(f"robot/{k}") for k in (3, 4, 5)}
     assert g["watch"] == []
@@ -72,8 +73,7 @@ def test_the_command_line_pack_is_applied_and_checked():
 
 def _recorder(buf):
     sc = load("minimal")
-    return Recorder(buf, run="r1", scenario=sc, scenario_toml=sc.to_toml(), versions={}, start_ns=0,
-                    compression="none")
+    return Recorder(buf, run="r1", scenario=sc, scenario_toml=sc.to_toml(), versions={}, start_ns=0, compression="none")
 
 
 def test_a_command_carrying_its_telemetry_is_logged_as_both_messages(tmp_path):
@@ -118,8 +118,8 @@ def test_the_world_reads_a_command_without_its_telemetry_and_old_commands_still_
     assert back == cmd
     # a command of 8 fields (before the telemetry rode along) decodes with no telemetry
     old = wire.encode(wire.Cmd(3, 9, 0.1, 0.0, 0.0, 1.0, 1, 0))
-    body = msgspec.msgpack.decode(old[wire.HEADER_BYTES:])
-    short = old[:wire.HEADER_BYTES] + msgspec.msgpack.encode(body[:8])
+    body = msgspec.msgpack.decode(old[wire.HEADER_BYTES :])
+    short = old[: wire.HEADER_BYTES] + msgspec.msgpack.encode(body[:8])
     assert wire.decode(short, wire.Cmd).telemetry == b""
 
 

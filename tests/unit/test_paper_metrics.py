@@ -10,7 +10,9 @@ from swarmbed.tools import paper_metrics as pm
 DT = 0.02
 
 
-def straight_trial(speed_ms=0.5, y_of_x=lambda x: 0.0 * x, z_m=1.0, x0=0.7, x_attach=8.0, wait_s=1.0, target=(8.0, 0.0)):
+def straight_trial(
+    speed_ms=0.5, y_of_x=lambda x: 0.0 * x, z_m=1.0, x0=0.7, x_attach=8.0, wait_s=1.0, target=(8.0, 0.0)
+):
     """Landed for wait_s, then flies along x at a constant speed, then perches at x_attach."""
     t_fly = (x_attach - x0) / speed_ms
     n_wait, n_fly = round(wait_s / DT), round(t_fly / DT)

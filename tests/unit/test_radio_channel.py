@@ -62,10 +62,7 @@ def test_jitter_spreads_arrivals_but_never_before_the_next_tick():
 def test_each_receiver_gets_its_packets_in_tick_sender_sequence_order():
     ids, xyz = line(4, 1.0)
     ch = Channel(RadioParams(latency_ticks=2, jitter_ticks=1), [], 5)
-    sends = {
-        t: [(s, tx(payload=bytes([s, t, i]))) for s in (3, 0, 2) for i in range(2)]
-        for t in range(30)
-    }
+    sends = {t: [(s, tx(payload=bytes([s, t, i]))) for s in (3, 0, 2) for i in range(2)] for t in range(30)}
     got, _ = run(ch, ids, xyz, sends, 40)
     for out in got.values():
         assert list(out) == sorted(out)
@@ -115,9 +112,7 @@ def test_payloads_over_ten_bytes_never_arrive(n):
 def test_eleven_bytes_are_dropped_and_logged_ten_arrive():
     ids, xyz = line(2)
     ch = Channel(RadioParams(), [], 1)
-    got, results = run(
-        ch, ids, xyz, {0: [(0, tx(payload=bytes(11))), (0, tx(payload=bytes(10)))]}, 3
-    )
+    got, results = run(ch, ids, xyz, {0: [(0, tx(payload=bytes(11))), (0, tx(payload=bytes(10)))]}, 3)
     assert results == ["oversized", None]
     assert heard(got, 1) == [(1, 0, bytes(10))]
     assert ch.drain_drops() == [(0, 0, -1, "oversized")]
@@ -197,9 +192,7 @@ def test_over_the_budget_packets_wait_in_the_queue_then_are_dropped():
 
 def test_budget_is_per_robot_and_refills_at_the_configured_rate():
     ids, xyz = line(3)
-    ch = Channel(
-        RadioParams(budget_pps=25.0, queue_packets=0), [], 1
-    )  # one packet every other tick
+    ch = Channel(RadioParams(budget_pps=25.0, queue_packets=0), [], 1)  # one packet every other tick
     sends = {t: [(0, tx(dest=2)), (1, tx(dest=2))] for t in range(10)}
     got, results = run(ch, ids, xyz, sends, 12)
     assert results == [None, None, "over_budget", "over_budget"] * 5
@@ -284,15 +277,10 @@ def test_blackout_of_everyone():
 @settings(max_examples=30, deadline=None)
 def test_a_partition_is_total_and_cuts_nothing_else(groups, seed):
     ids, xyz = line(8, 0.5)
-    listed = [
-        [k for k in range(8) if groups[k] == g] for g in (0, 1)
-    ]  # group 2: not named, the rest
+    listed = [[k for k in range(8) if groups[k] == g] for g in (0, 1)]  # group 2: not named, the rest
     ch = Channel(RadioParams(), [], seed)
     ch.partition(listed, start_tick=0, end_tick=None)
-    sends = {
-        t: [(k, tx()) for k in range(8)] + [(k, tx(dest=(k + 3) % 8)) for k in range(8)]
-        for t in range(3)
-    }
+    sends = {t: [(k, tx()) for k in range(8)] + [(k, tx(dest=(k + 3) % 8)) for k in range(8)] for t in range(3)}
     got, _ = run(ch, ids, xyz, sends, 4)
     cross = 0
     for r in range(8):
@@ -333,9 +321,7 @@ def test_unknown_senders_are_dropped_at_submit_or_at_delivery():
     known = Channel(RadioParams(), [], 1, robot_ids=[0, 1])
     assert known.submit(7, tx(), 0) == "unknown_sender"
     unlisted = Channel(RadioParams(), [], 1)
-    got, results = run(
-        unlisted, ids, xyz, {0: [(7, tx())]}, 2
-    )  # accepted, but 7 has no position in the truth
+    got, results = run(unlisted, ids, xyz, {0: [(7, tx())]}, 2)  # accepted, but 7 has no position in the truth
     assert results == [None] and not got[1]
     assert unlisted.counters["unknown_sender"] == 1
     assert unlisted.drain_drops() == [(1, 7, -1, "unknown_sender")]
@@ -382,22 +368,12 @@ def noisy_run(seed, order_seed=None):
     deliveries = []
     for t in range(30):
         out = ch.deliver(t, ids, xyz)
-        deliveries.append(
-            {
-                k: [(p.sender_id, p.tick_sent, p.medium, p.payload) for p in v]
-                for k, v in out.items()
-            }
-        )
+        deliveries.append({k: [(p.sender_id, p.tick_sent, p.medium, p.payload) for p in v] for k, v in out.items()})
         per_sender = [
-            [
-                (k, tx(dest=(k + i) % 12 if i else ALL, medium=i % 2, payload=bytes([k, t, i])))
-                for i in range(3)
-            ]
+            [(k, tx(dest=(k + i) % 12 if i else ALL, medium=i % 2, payload=bytes([k, t, i]))) for i in range(3)]
             for k in range(12)
         ]
-        if (
-            shuffle is not None
-        ):  # bus arrival order: senders interleaved at random, each sender's order kept
+        if shuffle is not None:  # bus arrival order: senders interleaved at random, each sender's order kept
             queue = [list(p) for p in per_sender]
             sends = []
             while any(queue):

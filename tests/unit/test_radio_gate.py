@@ -17,7 +17,13 @@ from swarmbed.radio.gate import COUNTED, Reason, admit, gate, offered
 from swarmbed.radio.loss import make_loss
 
 P = RadioParams()
-CORE = ("swarmbed.core.radio_params", "swarmbed.radio.propagation", "swarmbed.radio.loss", "swarmbed.radio.gate", "swarmbed.radio.channel")
+CORE = (
+    "swarmbed.core.radio_params",
+    "swarmbed.radio.propagation",
+    "swarmbed.radio.loss",
+    "swarmbed.radio.gate",
+    "swarmbed.radio.channel",
+)
 
 
 def one_link(**over):
@@ -90,9 +96,7 @@ def test_distance_loss_joins_the_model_loss():
 
 
 def test_offered_is_what_reached_the_loss_draw():
-    r = np.array(
-        [Reason.DELIVERED, Reason.LOST, Reason.BLACKOUT, Reason.OUT_OF_RANGE, Reason.NOT_RECIPIENT]
-    )
+    r = np.array([Reason.DELIVERED, Reason.LOST, Reason.BLACKOUT, Reason.OUT_OF_RANGE, Reason.NOT_RECIPIENT])
     assert offered(r).tolist() == [True, True, False, False, False]
 
 

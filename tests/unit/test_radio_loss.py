@@ -56,9 +56,7 @@ def ge_sigma(loss: Loss, n_links: int, per_link: int) -> float:
     """
     m, pi = loss.mean_loss, loss.stationary_bad_frac
     lam = 1.0 - loss.p_good_to_bad - loss.p_bad_to_good
-    per_packet = m * (1 - m) + 2 * (loss.loss_bad - loss.loss_good) ** 2 * pi * (1 - pi) * lam / (
-        1 - lam
-    )
+    per_packet = m * (1 - m) + 2 * (loss.loss_bad - loss.loss_good) ** 2 * pi * (1 - pi) * lam / (1 - lam)
     return math.sqrt(n_links * per_link * per_packet)
 
 
@@ -89,9 +87,7 @@ def test_gilbert_elliott_stationary_rate_within_five_sigma(loss):
 
 
 def test_gilbert_elliott_losses_come_in_bursts_of_the_configured_mean_length():
-    loss = Loss(
-        model="gilbert_elliott", p_good_to_bad=0.02, p_bad_to_good=0.25, loss_good=0.0, loss_bad=1.0
-    )
+    loss = Loss(model="gilbert_elliott", p_good_to_bad=0.02, p_bad_to_good=0.25, loss_good=0.0, loss_bad=1.0)
     missed = losses(loss)
     runs = []
     for col in missed.T:
@@ -124,8 +120,6 @@ def test_gilbert_elliott_refuses_two_packets_of_one_sender_in_one_block():
 
 def test_mean_loss_of_each_model():
     assert Loss(model="bernoulli", p=0.2).mean_loss == 0.2
-    ge = Loss(
-        model="gilbert_elliott", p_good_to_bad=0.1, p_bad_to_good=0.3, loss_good=0.1, loss_bad=0.5
-    )
+    ge = Loss(model="gilbert_elliott", p_good_to_bad=0.1, p_bad_to_good=0.3, loss_good=0.1, loss_bad=0.5)
     assert ge.stationary_bad_frac == pytest.approx(0.25)
     assert ge.mean_loss == pytest.approx(0.75 * 0.1 + 0.25 * 0.5)

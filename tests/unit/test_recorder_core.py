@@ -55,8 +55,10 @@ def synthetic_messages(run: str, n_robots: int, ticks: int, seed: int = 1, skip:
     for tick in range(ticks):
         t = tick * TICK_S
         t_ns = T0_NS + int(t * 1e9)
-        pos = {k: (1.0 + k * 0.8 + 0.5 * math.cos(t + k), 0.5 * math.sin(t + k), min(1.0, 0.05 * tick) * (k > 0))
-               for k in ids}
+        pos = {
+            k: (1.0 + k * 0.8 + 0.5 * math.cos(t + k), 0.5 * math.sin(t + k), min(1.0, 0.05 * tick) * (k > 0))
+            for k in ids
+        }
         yaw = {k: 0.3 * t + k for k in ids}
         put(keys.clock, wire.Clock(tick, t, int(wire.ClockMode.LOCKSTEP), int(wire.RunState.RUNNING)), t_ns)
         for k in ids:
@@ -67,7 +69,11 @@ def synthetic_messages(run: str, n_robots: int, ticks: int, seed: int = 1, skip:
                     b = math.atan2(pos[j][1] - pos[k][1], pos[j][0] - pos[k][0]) - yaw[k]
                     dets.append(wire.IrDetection(j, d + rng.normal(0, 0.05), -b, 0.0))
             prox = [float(x) for x in rng.uniform(0.3, 3.0, 8)]
-            put(keys.sense(k), wire.Sense(k, tick, t, dets, prox, pos[k][2], 2.5 - pos[k][2], 0, 1 - t / 100, 1), t_ns + 1000)
+            put(
+                keys.sense(k),
+                wire.Sense(k, tick, t, dets, prox, pos[k][2], 2.5 - pos[k][2], 0, 1 - t / 100, 1),
+                t_ns + 1000,
+            )
         for k in ids:
             put(keys.cmd(k), wire.Cmd(k, tick, 0.01, -0.01, 0.0, 1.0, wire.CMD_MOTORS_ON, 1), t_ns + 2000)
             put(keys.tx(k), wire.Tx(tick, int(wire.Medium.RADIO), wire.BROADCAST, bytes([k, tick % 256])), t_ns + 2100)
@@ -75,24 +81,53 @@ def synthetic_messages(run: str, n_robots: int, ticks: int, seed: int = 1, skip:
                 roles[k] = wire.Role.BEACON
             put(
                 keys.telemetry(k),
-                wire.Telemetry(k, tick, int(roles[k]), "waypoint", 0 if k else -1, [1.0, 0.0, 1.0],
-                               k, n_robots - k, -1, {"pitch_v": 0.01 * k, "yaw_pd": -0.02}),
+                wire.Telemetry(
+                    k,
+                    tick,
+                    int(roles[k]),
+                    "waypoint",
+                    0 if k else -1,
+                    [1.0, 0.0, 1.0],
+                    k,
+                    n_robots - k,
+                    -1,
+                    {"pitch_v": 0.01 * k, "yaw_pd": -0.02},
+                ),
                 t_ns + 2200,
             )
         put(keys.barrier, wire.Barrier(tick, ids, [1] * n_robots), t_ns + 3000)
         put(keys.radio_tick, wire.RadioTick(tick, ids), t_ns + 3100)
         for k in ids:
-            pk = [wire.RxPacket(j, int(wire.Medium.RADIO), wire.BROADCAST, tick, bytes([j, tick % 256])) for j in ids if j != k]
+            pk = [
+                wire.RxPacket(j, int(wire.Medium.RADIO), wire.BROADCAST, tick, bytes([j, tick % 256]))
+                for j in ids
+                if j != k
+            ]
             put(keys.rx(k), wire.Rx(k, tick + 1, pk), t_ns + 3200)
         robots = [
-            wire.RobotTruth(k, *pos[k], yaw[k], 0.0, 0.0, 0.0, 0.02, -0.01, 1 - t / 100, 3.0 * t,
-                            int(wire.RobotState.FLYING if k else wire.RobotState.LANDED))
+            wire.RobotTruth(
+                k,
+                *pos[k],
+                yaw[k],
+                0.0,
+                0.0,
+                0.0,
+                0.02,
+                -0.01,
+                1 - t / 100,
+                3.0 * t,
+                int(wire.RobotState.FLYING if k else wire.RobotState.LANDED),
+            )
             for k in ids
         ]
         put(keys.truth, wire.Truth(tick, t, robots), t_ns + 4000)
         if tick % 25 == 10:
             put(keys.events, wire.Event(tick, t, "radio", "dropped", [0, 1], {"reason": "range"}), t_ns + 4100)
-    put(keys.events, wire.Event(ticks - 1, (ticks - 1) * TICK_S, "world", "perched", [1], {"x_m": 2.0}), T0_NS + int(ticks * TICK_S * 1e9))
+    put(
+        keys.events,
+        wire.Event(ticks - 1, (ticks - 1) * TICK_S, "world", "perched", [1], {"x_m": 2.0}),
+        T0_NS + int(ticks * TICK_S * 1e9),
+    )
     sent: Counter = Counter()
     for pub, n in seqs.items():
         sent[pub[0] if isinstance(pub, tuple) else pub] += n
@@ -104,8 +139,15 @@ def synthetic_run(path: Path, n_robots: int = 4, ticks: int = 120, *, skip=None,
     scenario = load("minimal").with_robot_count(n_robots)
     msgs, seqs = synthetic_messages("synth", n_robots, ticks, skip=skip)
     f = open(path, "wb")
-    rec = Recorder(f, run="synth", scenario=scenario, scenario_toml=scenario.to_toml(), versions=VERSIONS,
-                   start_ns=T0_NS - 10**8, chunk_s=chunk_s)
+    rec = Recorder(
+        f,
+        run="synth",
+        scenario=scenario,
+        scenario_toml=scenario.to_toml(),
+        versions=VERSIONS,
+        start_ns=T0_NS - 10**8,
+        chunk_s=chunk_s,
+    )
     for key, payload, t_ns in msgs:
         rec.on_message(key, payload, t_ns)
     if finish:
@@ -126,7 +168,9 @@ def test_every_message_is_recorded_with_no_gaps(small_run):
     assert stats.gaps_total == 0 and stats.malformed == 0
     assert sum(stats.messages.values()) == sum(seqs.values())
     assert stats.messages["sense"] == 4 * 120 and stats.messages["truth"] == 120
-    assert stats.messages["barrier"] == 120 and stats.messages["events"] == 5 + 1  # drops at ticks 10, 35, 60, 85, 110; one perch
+    assert (
+        stats.messages["barrier"] == 120 and stats.messages["events"] == 5 + 1
+    )  # drops at ticks 10, 35, 60, 85, 110; one perch
     assert stats.views["/tf"] == 120 and stats.views["/log"] == stats.messages["events"]
     assert stats.chunks >= 120 * TICK_S  # at least one chunk per simulated second
 
@@ -139,8 +183,9 @@ def test_plain_mcap_reader_and_protobuf_decoder_find_every_channel(small_run):
         topics = {c.topic: c for c in summary.channels.values()}
         expected = {k.removeprefix("swarmbed/synth/") for k in seqs}
         assert expected | {"/tf", "/robots/points", "/room", "/robots", "/log"} == set(topics)
-        by_topic = {topics_c.topic: summary.statistics.channel_message_counts[cid]
-                    for cid, topics_c in summary.channels.items()}
+        by_topic = {
+            topics_c.topic: summary.statistics.channel_message_counts[cid] for cid, topics_c in summary.channels.items()
+        }
         for key, n in seqs.items():
             assert by_topic[key.removeprefix("swarmbed/synth/")] == n, key
         assert all(c.compression in ("zstd", "lz4") for c in summary.chunk_indexes)
@@ -242,8 +287,15 @@ def test_every_compression_reads_back(tmp_path, compression):
     path = tmp_path / f"{compression}.mcap"
     msgs, sent = synthetic_messages("synth", 2, 60)
     with open(path, "wb") as f:
-        rec = Recorder(f, run="synth", scenario=scenario, scenario_toml="", versions=VERSIONS, start_ns=T0_NS,
-                       compression=compression)
+        rec = Recorder(
+            f,
+            run="synth",
+            scenario=scenario,
+            scenario_toml="",
+            versions=VERSIONS,
+            start_ns=T0_NS,
+            compression=compression,
+        )
         for key, payload, t_ns in msgs:
             rec.on_message(key, payload, t_ns)
         rec.finish()
@@ -270,8 +322,10 @@ def test_malformed_messages_are_counted_and_skipped(tmp_path):
 
 def test_frame_transforms_match_the_protobuf_classes():
     rng = np.random.default_rng(3)
-    robots = [wire.RobotTruth(int(k), *rng.normal(size=4), 0, 0, 0, *rng.normal(size=2) * 0.2, 0.5, 1.0, 1)
-              for k in (0, 7, 130, 4000)]
+    robots = [
+        wire.RobotTruth(int(k), *rng.normal(size=4), 0, 0, 0, *rng.normal(size=2) * 0.2, 0.5, 1.0, 1)
+        for k in (0, 7, 130, 4000)
+    ]
     data = ms.frame_transforms(wire.Truth(5, 0.1, robots), T0_NS + 123)
     msg = FrameTransforms.FromString(data)
     assert len(msg.transforms) == 4
@@ -318,8 +372,13 @@ for key, payload, t in msgs:
         print(rec.stats.chunks, rec.stats.messages["truth"], flush=True)
         os.kill(os.getpid(), signal.SIGKILL)
 """
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
-                          env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
+    proc = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)),
+    )
     assert proc.returncode == -9, proc.stderr
     chunks_closed, truth_sent = map(int, proc.stdout.split())
     run = mcap_read.read_run(path)

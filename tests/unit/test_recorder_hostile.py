@@ -22,8 +22,9 @@ RUN = "synth"
 def recorder(tmp_path):
     scenario = load("minimal").with_robot_count(4)
     f = open(tmp_path / "h.mcap", "wb")
-    rec = Recorder(f, run=RUN, scenario=scenario, scenario_toml=scenario.to_toml(), versions=VERSIONS,
-                   start_ns=T0_NS - 10**8)
+    rec = Recorder(
+        f, run=RUN, scenario=scenario, scenario_toml=scenario.to_toml(), versions=VERSIONS, start_ns=T0_NS - 10**8
+    )
     return rec, f
 
 
@@ -49,7 +50,7 @@ def test_a_tick_of_10_to_the_12_poisons_nothing(tmp_path):
     feed(rec, msgs[: len(msgs) // 2])
     rec.on_message(keys.telemetry(2), wire.encode(telemetry(2, 10**12), 9999), T0_NS + 10**9)
     rec.on_message(keys.telemetry(2), wire.encode(telemetry(2, 2**62), 10000), T0_NS + 10**9)
-    feed(rec, msgs[len(msgs) // 2:])
+    feed(rec, msgs[len(msgs) // 2 :])
     rec.on_message(keys.control, wire.encode(wire.Control("kill", [3], {"id": "x"})), T0_NS + 2 * 10**9)
     stats, run = finish(rec, f, tmp_path)
     assert stats.bad_tick_by_key[keys.telemetry(2)] == 2
@@ -67,7 +68,7 @@ def test_a_forged_sequence_number_is_a_jump_not_twelve_million_gaps(tmp_path):
     rec.on_message(keys.telemetry(1), wire.encode(telemetry(1, 20), 0xC0FFEE), T0_NS + 10**9)
     for seq in range(0xC0FFEE + 1000, 0xC0FFEE + 100 * SEQ_JUMP_MAX, SEQ_JUMP_MAX - 1):  # steps just under the jump
         rec.on_message(keys.telemetry(1), wire.encode(telemetry(1, 20), seq), T0_NS + 10**9)
-    feed(rec, msgs[len(msgs) // 2:])
+    feed(rec, msgs[len(msgs) // 2 :])
     stats, _ = finish(rec, f, tmp_path)
     assert stats.gaps_total < 1000, stats.to_json()["gaps_by_key"]
     assert stats.keys[keys.telemetry(1)].jumps >= 1

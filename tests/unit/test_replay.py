@@ -57,12 +57,28 @@ def test_rrd_verifies(replayed):
 def test_rrd_has_every_entity_and_a_pose_per_truth_frame(replayed):
     mcap, rrd, stats = replayed
     chunks = _chunks(rrd)
-    expected = {"/world/room/walls", "/world/room/floor", "/world/room/perch_areas", "/world/ir_links",
-                "/world/beacon_net", "/world/radio/delivered", "/world/radio/dropped", "/events", "/run"}
+    expected = {
+        "/world/room/walls",
+        "/world/room/floor",
+        "/world/room/perch_areas",
+        "/world/ir_links",
+        "/world/beacon_net",
+        "/world/radio/delivered",
+        "/world/radio/dropped",
+        "/events",
+        "/run",
+    }
     for k in range(N):
-        expected |= {f"/world/robots/{k}", f"/world/robots/{k}/body", f"/world/robots/{k}/heading",
-                     f"/world/robots/{k}/proximity", f"/world/trails/{k}", f"/plots/altitude/{k}",
-                     f"/plots/battery/{k}", f"/plots/terms/pitch_v/{k}"}
+        expected |= {
+            f"/world/robots/{k}",
+            f"/world/robots/{k}/body",
+            f"/world/robots/{k}/heading",
+            f"/world/robots/{k}/proximity",
+            f"/world/trails/{k}",
+            f"/plots/altitude/{k}",
+            f"/plots/battery/{k}",
+            f"/plots/terms/pitch_v/{k}",
+        }
     assert expected <= set(chunks)
     n_truth = _truth_messages(mcap)
     assert n_truth == TICKS
@@ -103,8 +119,9 @@ def test_role_colour_and_hop_labels_follow_telemetry(replayed):
 def test_rerun_mcap_import_turns_the_poses_into_transforms_and_points(replayed, tmp_path):
     mcap, _, _ = replayed
     out = tmp_path / "converted.rrd"
-    proc = subprocess.run([RERUN, "mcap", "convert", str(mcap), "-o", str(out)],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [RERUN, "mcap", "convert", str(mcap), "-o", str(out)], capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 0, proc.stderr
     tf = [c for c in _chunks(out)["/tf"] if not c.is_static]
     assert sum(c.num_rows for c in tf) == N * TICKS  # one Transform3D a robot a truth frame
@@ -145,8 +162,12 @@ def test_stream_live_without_a_viewer_does_nothing(tmp_path, monkeypatch):
     from swarmbed.core.scenario import load
 
     (tmp_path / "scenario.toml").write_text(load("minimal").to_toml())
-    rd = types.SimpleNamespace(path=tmp_path, run="r1", scenario=tmp_path / "scenario.toml",
-                               secret=lambda user: tmp_path / "secrets" / f"{user}.json")
+    rd = types.SimpleNamespace(
+        path=tmp_path,
+        run="r1",
+        scenario=tmp_path / "scenario.toml",
+        secret=lambda user: tmp_path / "secrets" / f"{user}.json",
+    )
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     t0 = time.monotonic()

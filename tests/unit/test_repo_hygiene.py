@@ -12,9 +12,18 @@ OUTSIDE = re.compile(r"DESIGN\.md|\b[Ii]ssues? \d+|\(issue\b|shared/STYLE")
 
 
 def test_no_references_outside_the_repository():
-    files = subprocess.run(["git", "ls-files", "*.py", "*.md", "*.toml", "Makefile", "*.yaml", "*.cfg"],
-                           cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
-    bad = [f"{f}:{n}: {line.strip()}" for f in files if (ROOT / f).is_file()
-           for n, line in enumerate((ROOT / f).read_text(errors="replace").splitlines(), 1) if OUTSIDE.search(line)
-           and f != "tests/unit/test_repo_hygiene.py"]
+    files = subprocess.run(
+        ["git", "ls-files", "*.py", "*.md", "*.toml", "Makefile", "*.yaml", "*.cfg"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
+    bad = [
+        f"{f}:{n}: {line.strip()}"
+        for f in files
+        if (ROOT / f).is_file()
+        for n, line in enumerate((ROOT / f).read_text(errors="replace").splitlines(), 1)
+        if OUTSIDE.search(line) and f != "tests/unit/test_repo_hygiene.py"
+    ]
     assert bad == [], "\n".join(bad)

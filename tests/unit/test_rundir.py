@@ -8,9 +8,22 @@ from swarmbed.core.scenario import load
 from swarmbed.tools import rundir
 
 EARLIER = [  # what an earlier run, its replay and its report left (names as they write them)
-    "run.mcap", "summary.json", "run.rrd", "metrics.json", "report.md", "fig6_trajectories.png",
-    "coverage.png", "network.png", "network_robots-20.png", "sweep_energy.png", "zenoh-router.json5",
-    "zenoh-users.txt", "compose.yaml", "parts/world.json", "logs/robot-12.log", "secrets/robot-12.json",
+    "run.mcap",
+    "summary.json",
+    "run.rrd",
+    "metrics.json",
+    "report.md",
+    "fig6_trajectories.png",
+    "coverage.png",
+    "network.png",
+    "network_robots-20.png",
+    "sweep_energy.png",
+    "zenoh-router.json5",
+    "zenoh-users.txt",
+    "compose.yaml",
+    "parts/world.json",
+    "logs/robot-12.log",
+    "secrets/robot-12.json",
 ]
 USERS = ["notes.md", "my_plot.png", "run.mcap.bak", "logs/by-hand.txt", "analysis/metrics.json"]
 

@@ -176,7 +176,9 @@ def test_departed_neighbour_leaves_an_explored_sector_not_an_empty_one():
         )
     assert out.nav.kind == PASS and out.nav.via_id == 4
     # 4 redeploys: announces it, then flies away.
-    out = logic.step(sense(5 * PERIOD, corridor, [behind]), [HopPacket(3, fwd=2, rev=3), HopPacket(4, flags=FLAG_LEAVING)])
+    out = logic.step(
+        sense(5 * PERIOD, corridor, [behind]), [HopPacket(3, fwd=2, rev=3), HopPacket(4, flags=FLAG_LEAVING)]
+    )
     for i in range(6, 12):
         out = logic.step(sense(i * PERIOD, corridor, [behind]), [HopPacket(3, fwd=2, rev=UNKNOWN)])
     assert logic.explored_rad == [pytest.approx(0.0, abs=1e-6)]
@@ -184,7 +186,9 @@ def test_departed_neighbour_leaves_an_explored_sector_not_an_empty_one():
     # A neighbour killed instead (silent, no notice) leaves a hole to refill.
     logic = BeaconLogic(9, P)
     for i in range(5):
-        logic.step(sense(i * PERIOD, corridor, [ahead, behind]), [HopPacket(3, fwd=2, rev=3), HopPacket(4, fwd=4, rev=2)])
+        logic.step(
+            sense(i * PERIOD, corridor, [ahead, behind]), [HopPacket(3, fwd=2, rev=3), HopPacket(4, fwd=4, rev=2)]
+        )
     silent_periods = int(P.silent_neighbour_s / (PERIOD * TICK_S)) + 2
     for i in range(5, 5 + silent_periods):
         out = logic.step(sense(i * PERIOD, corridor, [behind]), [HopPacket(3, fwd=2, rev=UNKNOWN)])
@@ -455,7 +459,9 @@ def test_dead_end_redeploys_from_its_tip_back_and_the_network_holds_together():
     # The network has 9 robots and no explorer left: the wing is covered and more than
     # RH_MAX hops from the edge at the top of the north corridor. Its beacons redeploy, the
     # tip first, and each one perches at the edge in its turn.
-    seen = coverage.CoverageMap(Room(walls=tuple(DEAD_END_WING), free_area=((-2, -1.7, 22, 1.7), (6.3, 1.7, 9.7, 60))), 3.0)
+    seen = coverage.CoverageMap(
+        Room(walls=tuple(DEAD_END_WING), free_area=((-2, -1.7, 22, 1.7), (6.3, 1.7, 9.7, 60))), 3.0
+    )
     seen.update(floor.beacons_xy())
     order = []
     for _ in range(int(60 / (PERIOD * TICK_S))):
@@ -534,7 +540,12 @@ def test_swarm_modules_are_pure():
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stdout + done.stderr
     root = pathlib.Path(__file__).resolve().parents[2]
-    for name in ("swarmbed/agent/swarm.py", "swarmbed/agent/sectors.py", "swarmbed/agent/hop_counts.py", "swarmbed/tools/coverage.py"):
+    for name in (
+        "swarmbed/agent/swarm.py",
+        "swarmbed/agent/sectors.py",
+        "swarmbed/agent/hop_counts.py",
+        "swarmbed/tools/coverage.py",
+    ):
         text = (root / name).read_text()
         assert "import time" not in text and "import random" not in text, name
 

@@ -30,8 +30,18 @@ OPEN = [8.0] * 32  # a scanner that sees nothing within its 8 m
 
 def sense(k, tick, detections=(), altitude=0.0, ceiling=1.934, flags=wire.FLAG_LANDED, scanner=OPEN, targets=()):
     return wire.Sense(
-        k, tick, tick * 0.02, [wire.IrDetection(*d) for d in detections], [3.0] * 8, altitude, ceiling, flags, 1.0, 0,
-        list(scanner), [wire.IrDetection(*d) for d in targets],
+        k,
+        tick,
+        tick * 0.02,
+        [wire.IrDetection(*d) for d in detections],
+        [3.0] * 8,
+        altitude,
+        ceiling,
+        flags,
+        1.0,
+        0,
+        list(scanner),
+        [wire.IrDetection(*d) for d in targets],
     )
 
 
@@ -78,13 +88,13 @@ def test_a_perched_explorer_becomes_a_beacon_with_a_computed_signal():
     assert ex.controller.role == wire.Role.BEACON and isinstance(ex.controller.beacon, SwarmBeaconRole)
     for t in range(101, 101 + 3 * PERIOD):
         d = ex.step(perched(5, t, [BASE_BEHIND]), [base_hops(t - 1)] if t % PERIOD == 0 else [])
-    (_, hop), = sent(d, pk.HopCounts) or sent(ex.step(perched(5, t + 1, [BASE_BEHIND]), []), pk.HopCounts)
+    ((_, hop),) = sent(d, pk.HopCounts) or sent(ex.step(perched(5, t + 1, [BASE_BEHIND]), []), pk.HopCounts)
     assert hop.fwd == 2  # one more than the base it hears
     # An explorer 1.2 m ahead and below asks: a valid signal, a perch spot 4 m along the nose
     # (the first cardinal clockwise; the base's 90-degree sector covers the tail).
     asker = (7, 1.5, 0.0, -0.6)
     d = ex.step(perched(5, t + 2, [BASE_BEHIND, asker]), [rx(7, t + 1, pk.NavRequest(), 5, wire.Medium.RADIO)])
-    (o, info), = sent(d, pk.NavInfo)
+    ((o, info),) = sent(d, pk.NavInfo)
     assert o.dest == 7 and info.valid and info.perch
     assert info.nav_m == pytest.approx((HALL.agent.swarm.beacon_spacing_m, 0.0, 0.0), abs=0.02)
     assert info.beta_rad == pytest.approx(0.0, abs=1e-3)
@@ -151,7 +161,7 @@ def test_paper_beacons_keep_their_pre_programmed_signal():
     b = Runner(scenario.agent_view(PAPER, 1))
     assert type(b.controller.beacon) is BeaconRole
     d = b.step(perched(1, 5, [(2, 1.2, math.pi, -0.8)]), [rx(2, 4, pk.NavRequest(), 1, wire.Medium.RADIO)])
-    (_, info), = sent(d, pk.NavInfo)
+    ((_, info),) = sent(d, pk.NavInfo)
     assert info.nav_m == pytest.approx(PAPER.robot(1).nav_m, abs=0.01)
     assert not sent(d, pk.HopCounts) and d.telemetry.hops_fwd == -1
 
@@ -235,5 +245,5 @@ def test_an_explorer_whose_beacons_fall_silent_holds_then_lands_within_a_second(
     assert all(m == "failsafe" for t, m, _ in modes if t >= first_failsafe)
     assert first_landing <= 2 * fs + 0.021  # lands from 1 s
     i = next(i for i, (t, _, _) in enumerate(modes) if t >= first_landing)
-    assert np.all(np.diff(h_ref[i:i + 50]) < 0)  # sinking from there
+    assert np.all(np.diff(h_ref[i : i + 50]) < 0)  # sinking from there
     assert landed_after_s < 10.0 and world.state[1] == wire.RobotState.LANDED  # on the floor, not crashed

@@ -70,8 +70,9 @@ def test_the_server_binds_loopback_only_and_stop_leaves_nothing(tmp_path):
     viewer = webview.start(bind="127.0.0.1", web_port=web, grpc_port=grpc)
     try:
         proc = psutil.Process(viewer.popen.pid)
-        listening = {(c.laddr.ip, c.laddr.port) for c in proc.net_connections(kind="tcp")
-                     if c.status == psutil.CONN_LISTEN}
+        listening = {
+            (c.laddr.ip, c.laddr.port) for c in proc.net_connections(kind="tcp") if c.status == psutil.CONN_LISTEN
+        }
         assert listening == {("127.0.0.1", web), ("127.0.0.1", grpc)}
         with socket.create_connection(("127.0.0.1", web), timeout=5) as s:  # the page is served
             s.sendall(b"GET / HTTP/1.0\r\nHost: 127.0.0.1\r\n\r\n")

@@ -14,8 +14,17 @@ from swarmbed.core import wire
 SAMPLES = [
     wire.Clock(3, 0.06, int(wire.ClockMode.LOCKSTEP), int(wire.RunState.RUNNING)),
     wire.Sense(
-        7, 100, 2.0, [wire.IrDetection(3, 4.2, -0.5, 0.3), wire.IrDetection(9, 1.0, 2.0, -0.1)],
-        [3.0] * 8, 1.02, 1.48, wire.FLAG_LANDED, 0.93, 1, [],
+        7,
+        100,
+        2.0,
+        [wire.IrDetection(3, 4.2, -0.5, 0.3), wire.IrDetection(9, 1.0, 2.0, -0.1)],
+        [3.0] * 8,
+        1.02,
+        1.48,
+        wire.FLAG_LANDED,
+        0.93,
+        1,
+        [],
     ),
     wire.Cmd(7, 100, 0.01, -0.02, 0.003, 1.01, wire.CMD_MOTORS_ON, 2),
     wire.Tx(100, int(wire.Medium.IR), wire.BROADCAST, b"\x01\x02\x03"),
@@ -68,13 +77,28 @@ def test_bad_bytes_raise_the_typed_error(data, fragment):
 def test_numpy_scalars_encode_as_the_numbers_they_hold():
     """Controllers compute in numpy: an np.float64 set-point, an np.int64 id, an np.bool_
     flag in a field goes on the wire as a plain number and decodes to the same message."""
-    cmd = wire.Cmd(np.int64(7), np.int32(100), np.float64(0.01), np.float32(-0.25), 0.003, np.float64(1.01),
-                   np.bool_(True), np.uint8(2))
-    ev = wire.Event(np.int64(100), np.float64(2.0), "world", "perched", [np.int64(7)],
-                    {"x_m": np.float64(8.1), "n": np.int16(3), "ok": np.bool_(False)})
+    cmd = wire.Cmd(
+        np.int64(7),
+        np.int32(100),
+        np.float64(0.01),
+        np.float32(-0.25),
+        0.003,
+        np.float64(1.01),
+        np.bool_(True),
+        np.uint8(2),
+    )
+    ev = wire.Event(
+        np.int64(100),
+        np.float64(2.0),
+        "world",
+        "perched",
+        [np.int64(7)],
+        {"x_m": np.float64(8.1), "n": np.int16(3), "ok": np.bool_(False)},
+    )
     assert wire.decode(wire.encode(cmd), wire.Cmd) == wire.Cmd(7, 100, 0.01, -0.25, 0.003, 1.01, 1, 2)
-    assert wire.decode(wire.encode(ev), wire.Event) == wire.Event(100, 2.0, "world", "perched", [7],
-                                                                  {"x_m": 8.1, "n": 3, "ok": 0})
+    assert wire.decode(wire.encode(ev), wire.Event) == wire.Event(
+        100, 2.0, "world", "perched", [7], {"x_m": 8.1, "n": 3, "ok": 0}
+    )
     # the same bytes as the plain numbers: nothing numpy-specific on the wire
     assert wire.encode(cmd) == wire.encode(wire.Cmd(7, 100, 0.01, -0.25, 0.003, 1.01, 1, 2))
 

@@ -15,7 +15,9 @@ HEIGHT_M = 0.566  # Airframe.height_m: the ceiling distance is measured from the
 
 
 def readings(altimeter: Altimeter, z_m: float, n: int = 1500) -> tuple[np.ndarray, np.ndarray]:
-    w = World(Scenario(room=Room(polygons=BOX), robots=(RobotSpec(id=0, x_m=3.0),), world=WorldParams(altimeter=altimeter)))
+    w = World(
+        Scenario(room=Room(polygons=BOX), robots=(RobotSpec(id=0, x_m=3.0),), world=WorldParams(altimeter=altimeter))
+    )
     alt, ceil = [], []
     for _ in range(n):
         w.place(0, 3.0, 0.0, z_m)  # a fresh frame each time: fresh noise

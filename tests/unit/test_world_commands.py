@@ -80,7 +80,9 @@ def test_out_of_range_commands_are_clamped_to_the_stabiliser_limits():
     reached = 1.0 - math.exp(-0.2 / a.attitude_tau_s)  # of the clamped set-point after 0.2 s
     assert r.pitch_rad == pytest.approx((a.max_tilt_rad + trim[0]) * reached, rel=1e-6)
     assert r.roll_rad == pytest.approx((-a.max_tilt_rad + trim[1]) * reached, rel=1e-6)
-    assert w.s.thrust_frac[0] == pytest.approx(a.max_thrust_frac + (1.0 - a.max_thrust_frac) * math.exp(-0.2 / a.thrust_tau_s))
+    assert w.s.thrust_frac[0] == pytest.approx(
+        a.max_thrust_frac + (1.0 - a.max_thrust_frac) * math.exp(-0.2 / a.thrust_tau_s)
+    )
     assert w.counters["clamped_cmd"] == 10 and w.counters["bad_cmd"] == 0
     assert not [e for e in w.drain_events() if e.kind == "bad_cmd"]
 

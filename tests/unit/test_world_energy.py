@@ -19,7 +19,9 @@ HOVER = wire.Cmd(0, 0, 0.0, 0.0, 0.0, 1.0, wire.CMD_MOTORS_ON, 0)
 
 def world(robots, battery: Battery | None = None) -> World:
     battery = battery or Battery()
-    return World(Scenario(room=Room(polygons=ROOM), robots=tuple(robots), world=WorldParams(drift=CALM, battery=battery)))
+    return World(
+        Scenario(room=Room(polygons=ROOM), robots=tuple(robots), world=WorldParams(drift=CALM, battery=battery))
+    )
 
 
 def test_power_by_state():

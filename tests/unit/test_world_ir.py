@@ -79,7 +79,12 @@ def test_elevation_of_a_perched_beacon():
 
 
 def test_wall_occludes_and_range_gates():
-    robots = [RobotSpec(id=0), RobotSpec(id=1, x_m=4.0), RobotSpec(id=2, x_m=0.0, y_m=6.5), RobotSpec(id=3, x_m=0.0, y_m=-7.5)]
+    robots = [
+        RobotSpec(id=0),
+        RobotSpec(id=1, x_m=4.0),
+        RobotSpec(id=2, x_m=0.0, y_m=6.5),
+        RobotSpec(id=3, x_m=0.0, y_m=-7.5),
+    ]
     w = world(robots, walls=[(2.0, -1.0, 2.0, 1.0)])
     seen = {d.emitter_id for d in w.sense(0).detections}
     assert seen == {2}  # 1 behind the wall, 3 beyond the 7 m range
@@ -174,10 +179,19 @@ def test_vectorised_detection_matches_a_slow_reference(seed):
             if o == e or not observing[o] or not emitting[e]:
                 continue
             rng_m, bearing, elevation = ir_sensor.relative(xyz[o], yaw[o], xyz[e])
-            visible = not geometry.crossings(xyz[o:o + 1, :2], xyz[e:e + 1, :2], walls).any()
+            visible = not geometry.crossings(xyz[o : o + 1, :2], xyz[e : e + 1, :2], walls).any()
             if rng_m <= p.range_m and visible:
                 ref.append((o, e, float(rng_m), float(bearing), float(elevation)))
-    got = list(zip(f.observer.tolist(), f.emitter.tolist(), f.range_m.tolist(), f.bearing_rad.tolist(), f.elevation_rad.tolist(), strict=True))
+    got = list(
+        zip(
+            f.observer.tolist(),
+            f.emitter.tolist(),
+            f.range_m.tolist(),
+            f.bearing_rad.tolist(),
+            f.elevation_rad.tolist(),
+            strict=True,
+        )
+    )
     assert [g[:2] for g in got] == [r[:2] for r in ref]
     for g, r in zip(got, ref, strict=True):
         assert g[2:] == pytest.approx(r[2:], abs=1e-9)

@@ -21,7 +21,9 @@ G = physics.G_MS2
 def world(robots=None, polygons=HALL, walls=(), seed=1, **params) -> World:
     params.setdefault("drift", CALM)
     robots = robots or [RobotSpec(id=0)]
-    sc = Scenario(room=Room(polygons=polygons, walls=tuple(walls)), robots=tuple(robots), world=WorldParams(**params), seed=seed)
+    sc = Scenario(
+        room=Room(polygons=polygons, walls=tuple(walls)), robots=tuple(robots), world=WorldParams(**params), seed=seed
+    )
     return World(sc)
 
 

@@ -85,7 +85,10 @@ def test_scanner_only_on_robots_that_carry_it():
 
 def test_the_scanner_scans_on_the_ceiling_and_on_the_base_only():
     # the beacons' instrument: an explorer carrying it (landed, flying) reads nothing until it perches
-    robots = [RobotSpec(id=0, role="base", x_m=1.0, y_m=0.5, scanner=True), RobotSpec(id=1, x_m=5.0, y_m=-1.0, scanner=True)]
+    robots = [
+        RobotSpec(id=0, role="base", x_m=1.0, y_m=0.5, scanner=True),
+        RobotSpec(id=1, x_m=5.0, y_m=-1.0, scanner=True),
+    ]
     w = world(robots)
     assert len(w.sense(0).scanner_m) == 32 and w.sense(1).scanner_m == []
     w.place(1, 5.0, -1.0, 1.0)  # hovering

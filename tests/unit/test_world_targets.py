@@ -95,7 +95,7 @@ def test_first_sighting_by_a_perched_robot_is_one_event():
 
 def test_a_landed_explorer_seeing_a_target_raises_no_event():
     beacon_behind_the_wall = ROOM.replace("x_m = 5.0\ny_m = 5.0", "x_m = 15.0\ny_m = 5.0")
-    w = world('[[targets]]\nx_m = 2.0\ny_m = 9.5\n', beacon_behind_the_wall)  # 1.5 m from the explorer
+    w = world("[[targets]]\nx_m = 2.0\ny_m = 9.5\n", beacon_behind_the_wall)  # 1.5 m from the explorer
     assert w.sense_all()[1].targets == []
     events = []
     for _ in range(5):
@@ -106,7 +106,7 @@ def test_a_landed_explorer_seeing_a_target_raises_no_event():
 
 
 def test_targets_nobody_can_see_change_nothing():
-    plain, far = world(), world('[[targets]]\nx_m = 5.0\ny_m = -30.0\n')
+    plain, far = world(), world("[[targets]]\nx_m = 5.0\ny_m = -30.0\n")
     for _ in range(10):
         assert plain.sense_all() == far.sense_all()
         plain.step()

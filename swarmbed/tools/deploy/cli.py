@@ -44,27 +44,48 @@ def _scenario_args(p) -> None:
 
 
 def _controller_path_arg(p) -> None:
-    p.add_argument("--controller-path", action="append", default=[], metavar="DIR",
-                   help="a folder of controller modules, mounted read-only in the robots' containers and put on "
-                        "their SWARMBED_CONTROLLER_PATH (repeatable)")
+    p.add_argument(
+        "--controller-path",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="a folder of controller modules, mounted read-only in the robots' containers and put on "
+        "their SWARMBED_CONTROLLER_PATH (repeatable)",
+    )
 
 
 def add_arguments(p) -> None:
     sub = p.add_subparsers(dest="what", metavar="WHAT", required=True)
     img = sub.add_parser("image", help="build the swarmbed image here, from Debian packages and cached wheels")
     img.add_argument("--tag", default=None, help="default swarmbed:<version>")
-    img.add_argument("--base-image", default=None,
-                     help=f"a registry image to start from (e.g. {DEFAULT_BASE}); default: make one with mmdebstrap")
+    img.add_argument(
+        "--base-image",
+        default=None,
+        help=f"a registry image to start from (e.g. {DEFAULT_BASE}); default: make one with mmdebstrap",
+    )
     img.add_argument("--mirror", default=None, help="Debian mirror for mmdebstrap (default: this machine's apt source)")
     img.add_argument("--cache", default=None, help="cache folder (default ~/.cache/swarmbed or $SWARMBED_CACHE)")
-    img.add_argument("--source", default=None,
-                     help="the source checkout to build (default: the one swarmbed runs from; installed from a "
-                          "wheel, the installed files)")
-    img.add_argument("--with", dest="with_dirs", action="append", default=[], metavar="DIR",
-                     help="copy this folder of controller modules into the image, at /opt/swarmbed/controllers/"
-                          "<name>, and put it on SWARMBED_CONTROLLER_PATH (repeatable)")
-    img.add_argument("--context-only", metavar="DIR", default=None,
-                     help="only write the build context (Dockerfile, requirements, wheels) to DIR")
+    img.add_argument(
+        "--source",
+        default=None,
+        help="the source checkout to build (default: the one swarmbed runs from; installed from a "
+        "wheel, the installed files)",
+    )
+    img.add_argument(
+        "--with",
+        dest="with_dirs",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="copy this folder of controller modules into the image, at /opt/swarmbed/controllers/"
+        "<name>, and put it on SWARMBED_CONTROLLER_PATH (repeatable)",
+    )
+    img.add_argument(
+        "--context-only",
+        metavar="DIR",
+        default=None,
+        help="only write the build context (Dockerfile, requirements, wheels) to DIR",
+    )
     comp = sub.add_parser("compose", help="write a run folder and its compose file")
     _scenario_args(comp)
     comp.add_argument("-o", "--output", default=None, help="the compose file (default OUT/compose.yaml)")
@@ -79,17 +100,29 @@ def add_arguments(p) -> None:
     man.add_argument("-o", "--output", required=True, help="folder for swarmbed.yaml, secrets.yaml and run/")
     man.add_argument("--namespace", default="swarmbed")
     man.add_argument("--storage-class", default=None)
-    st = sub.add_parser("stack", help="write a stack file for Docker Swarm mode (--up: run it to its end)",
-                        description="SCENARIO → OUT/stack.yaml (and the run folder OUT); with --up, also deploy "
-                                    "it and carry the run to its end. `--up OUT/stack.yaml` runs a file written before.")
+    st = sub.add_parser(
+        "stack",
+        help="write a stack file for Docker Swarm mode (--up: run it to its end)",
+        description="SCENARIO → OUT/stack.yaml (and the run folder OUT); with --up, also deploy "
+        "it and carry the run to its end. `--up OUT/stack.yaml` runs a file written before.",
+    )
     _scenario_args(st)  # SCENARIO: with --up, a stack file written before (DIR/stack.yaml) too
-    st.add_argument("-o", "--output", default=None, help="the run folder, which gets stack.yaml (default runs/<scenario>-swarm)")
-    st.add_argument("--nodes", default=None, metavar="HOST,...",
-                    help="the swarm node (host name) of each zone; zone 0's also runs world, radio and recorder "
-                         "(default: this machine for every zone)")
-    st.add_argument("--up", action="store_true",
-                    help="deploy it, follow the run to its end, collect the run folder, remove the stack "
-                         "(a swarm is made for it if none is there, and left again)")
+    st.add_argument(
+        "-o", "--output", default=None, help="the run folder, which gets stack.yaml (default runs/<scenario>-swarm)"
+    )
+    st.add_argument(
+        "--nodes",
+        default=None,
+        metavar="HOST,...",
+        help="the swarm node (host name) of each zone; zone 0's also runs world, radio and recorder "
+        "(default: this machine for every zone)",
+    )
+    st.add_argument(
+        "--up",
+        action="store_true",
+        help="deploy it, follow the run to its end, collect the run folder, remove the stack "
+        "(a swarm is made for it if none is there, and left again)",
+    )
     st.add_argument("--timeout", type=float, default=None, metavar="SECONDS", help="for the run (--up)")
     _controller_path_arg(st)
 
@@ -123,8 +156,14 @@ def _image(args) -> int:
         ctx = image.write_context(Path(args.context_only), cache, source, args.with_dirs)
         print(f"build context in {ctx}: docker build --build-arg BASE_IMAGE={DEFAULT_BASE} -t {image_tag()} {ctx}")
         return 0
-    tag, times = image.build_image(tag=args.tag, base_image=args.base_image, cache=cache, mirror=args.mirror,
-                                   source=source, with_dirs=args.with_dirs)
+    tag, times = image.build_image(
+        tag=args.tag,
+        base_image=args.base_image,
+        cache=cache,
+        mirror=args.mirror,
+        source=source,
+        with_dirs=args.with_dirs,
+    )
     steps = ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in times.items())
     print(f"{tag} built ({steps})")
     return 0
@@ -133,18 +172,30 @@ def _image(args) -> int:
 def _compose(args) -> int:
     sc = _scenario(args)
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-docker"
-    rd, path = compose.write_compose(sc, out, args.output, run_name=args.run_name, image=args.image, zones=args.zones,
-                                     publish_router=not args.no_publish, controller_paths=args.controller_path)
+    rd, path = compose.write_compose(
+        sc,
+        out,
+        args.output,
+        run_name=args.run_name,
+        image=args.image,
+        zones=args.zones,
+        publish_router=not args.no_publish,
+        controller_paths=args.controller_path,
+    )
     print(f"{path}: run {rd.run}, {len(sc.robot_ids)} robots, {args.zones} zone(s); run folder {rd.path}")
-    print(f"  docker compose -p {compose.compose_project(rd.run)} -f {path} up --abort-on-container-exit "
-          "--exit-code-from world")
+    print(
+        f"  docker compose -p {compose.compose_project(rd.run)} -f {path} up --abort-on-container-exit "
+        "--exit-code-from world"
+    )
     return 0
 
 
 def _up(args) -> int:
     if not Path(args.compose_file).is_file():
-        raise FileNotFoundError(f"{args.compose_file}: no such compose file (write one with "
-                                "`swarmbed deploy compose SCENARIO --out DIR`: DIR/compose.yaml)")
+        raise FileNotFoundError(
+            f"{args.compose_file}: no such compose file (write one with "
+            "`swarmbed deploy compose SCENARIO --out DIR`: DIR/compose.yaml)"
+        )
     code = compose.run_compose(args.compose_file, None, args.timeout)
     print(f"world server exited {code}")
     return code
@@ -154,8 +205,15 @@ def _manifests(args) -> int:
     from swarmbed.tools.deploy import kubernetes
 
     sc = _scenario(args)
-    paths = kubernetes.write_manifests(sc, args.output, run_name=args.run_name, image=args.image, zones=args.zones,
-                                       namespace=args.namespace, storage_class=args.storage_class)
+    paths = kubernetes.write_manifests(
+        sc,
+        args.output,
+        run_name=args.run_name,
+        image=args.image,
+        zones=args.zones,
+        namespace=args.namespace,
+        storage_class=args.storage_class,
+    )
     print("wrote " + ", ".join(str(p) for p in paths) + "; label each host: kubectl label node NODE swarmbed.io/zone=Z")
     return 0
 
@@ -175,12 +233,21 @@ def _stack(args) -> int:
     sc = _scenario(args)
     out = Path(args.output) if args.output else Path("runs") / f"{sc.name}-swarm"
     nodes = args.nodes.split(",") if args.nodes else None
-    rd, path = stack.write_stack(sc, out, run_name=args.run_name, image=args.image, zones=args.zones, nodes=nodes,
-                                 controller_paths=args.controller_path)
+    rd, path = stack.write_stack(
+        sc,
+        out,
+        run_name=args.run_name,
+        image=args.image,
+        zones=args.zones,
+        nodes=nodes,
+        controller_paths=args.controller_path,
+    )
     print(f"{path}: run {rd.run}, {len(sc.robot_ids)} robots, {args.zones} zone(s); run folder {rd.path}")
     if not args.up:
-        print(f"  docker stack deploy --resolve-image never -c {path} {stack.stack_name(rd.run)}"
-              f"   # or: swarmbed deploy stack --up {path}")
+        print(
+            f"  docker stack deploy --resolve-image never -c {path} {stack.stack_name(rd.run)}"
+            f"   # or: swarmbed deploy stack --up {path}"
+        )
         return 0
     return stack.finish(sc, rd, path, t0, args.timeout)
 

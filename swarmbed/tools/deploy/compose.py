@@ -42,9 +42,17 @@ from swarmbed.tools.rundir import RunDir
 from swarmbed.tools.summary import write_summary
 
 
-def compose_spec(scenario: Scenario, rd: RunDir, *, image: str | None = None, zones: int = 1,
-                 user: str | None = None, publish_router: bool = True,
-                 controller_paths: Iterable[str | Path] = (), image_controller_path: str = "") -> dict:
+def compose_spec(
+    scenario: Scenario,
+    rd: RunDir,
+    *,
+    image: str | None = None,
+    zones: int = 1,
+    user: str | None = None,
+    publish_router: bool = True,
+    controller_paths: Iterable[str | Path] = (),
+    image_controller_path: str = "",
+) -> dict:
     """The compose file of one run, as a dict (what `write_compose` writes as YAML).
 
     `controller_paths`: folders mounted read-only in the robots' containers, first on their
@@ -79,12 +87,17 @@ def compose_spec(scenario: Scenario, rd: RunDir, *, image: str | None = None, zo
 
     def client(service: str, argv: list[str], user_name: str, zone: int, *, folder: bool, after=()) -> dict:
         connect = f"tcp/{router_name(zone)}:{ROUTER_PORT}"
-        cmd = argv + ["--scenario", scn, "--run", run, "--connect", connect, "--secret",
-                      f"/run/secrets/{user_name}.json"] + (["--out", "/run"] if folder else [])
+        cmd = (
+            argv
+            + ["--scenario", scn, "--run", run, "--connect", connect, "--secret", f"/run/secrets/{user_name}.json"]
+            + (["--out", "/run"] if folder else [])
+        )
         depends = {router_name(zone): {"condition": "service_healthy"}}
         depends.update({a: {"condition": "service_started"} for a in after})
         svc = hardened(
-            service, cmd, ["swarm"],
+            service,
+            cmd,
+            ["swarm"],
             secrets=[{"source": user_name, "target": f"{user_name}.json"}],
             depends_on=depends,
         )
@@ -100,8 +113,19 @@ def compose_spec(scenario: Scenario, rd: RunDir, *, image: str | None = None, zo
     for z in range(zones):
         # the router writes Zenoh's user dictionary next to credentials.json: a tmpfs, so
         # that file never lands in the run folder that world, radio and recorder mount
-        cmd = ["router", "--scenario", scn, "--run", run, "--credentials", "/run/secrets/credentials.json",
-               "--listen", f"tcp/0.0.0.0:{ROUTER_PORT}", "--index", str(z)]
+        cmd = [
+            "router",
+            "--scenario",
+            scn,
+            "--run",
+            run,
+            "--credentials",
+            "/run/secrets/credentials.json",
+            "--listen",
+            f"tcp/0.0.0.0:{ROUTER_PORT}",
+            "--index",
+            str(z),
+        ]
         # routers mesh: each connects to the ones before it, so zone z reaches zone 0 in one hop
         for other in range(z):
             cmd += ["--connect", f"tcp/{router_name(other)}:{ROUTER_PORT}"]
@@ -111,9 +135,15 @@ def compose_spec(scenario: Scenario, rd: RunDir, *, image: str | None = None, zo
         svc["tmpfs"] = ["/tmp", "/run/secrets"]
         svc["secrets"] = [{"source": "credentials", "target": "credentials.json"}]
         svc["healthcheck"] = {
-            "test": ["CMD", "python3", "-c",
-                     f"import socket; socket.create_connection(('127.0.0.1', {ROUTER_PORT}), 1)"],
-            "interval": "1s", "timeout": "2s", "retries": 60,
+            "test": [
+                "CMD",
+                "python3",
+                "-c",
+                f"import socket; socket.create_connection(('127.0.0.1', {ROUTER_PORT}), 1)",
+            ],
+            "interval": "1s",
+            "timeout": "2s",
+            "retries": 60,
         }
         if z > 0:
             svc["depends_on"] = {router_name(o): {"condition": "service_healthy"} for o in range(z)}
@@ -130,7 +160,8 @@ def compose_spec(scenario: Scenario, rd: RunDir, *, image: str | None = None, zo
             if mounted:
                 svc["volumes"] += [f"{host}:{target}:ro" for host, target in mounted]
                 svc["environment"][CONTROLLER_PATH_ENV] = controller_path(
-                    (t for _h, t in mounted), image_controller_path)
+                    (t for _h, t in mounted), image_controller_path
+                )
             services[f"robot-{k}"] = svc
     # the world starts last in the launcher too: it waits for everyone, then ticks
     services["world"] = client("world", ["world"], "world", 0, folder=True, after=("recorder", "radio"))
@@ -139,18 +170,35 @@ def compose_spec(scenario: Scenario, rd: RunDir, *, image: str | None = None, zo
     if publish_router:
         networks["edge"] = {"driver": "bridge", "labels": labels}
     return {
-        "x-swarmbed": {"run": run, "run_dir": run_dir, "project": compose_project(run), "scenario": scenario.name,
-                       "zones": zones, "image": image, "version": version()},
+        "x-swarmbed": {
+            "run": run,
+            "run_dir": run_dir,
+            "project": compose_project(run),
+            "scenario": scenario.name,
+            "zones": zones,
+            "image": image,
+            "version": version(),
+        },
         "services": services,
         "networks": networks,
-        "secrets": {"credentials": {"file": str(rd.credentials.resolve())},
-                    **{u: {"file": str(rd.secret(u).resolve())} for u in users}},
+        "secrets": {
+            "credentials": {"file": str(rd.credentials.resolve())},
+            **{u: {"file": str(rd.secret(u).resolve())} for u in users},
+        },
     }
 
 
-def write_compose(scenario: Scenario, out_dir: str | Path, compose_file: str | Path | None = None, *,
-                  run_name: str | None = None, image: str | None = None, zones: int = 1,
-                  publish_router: bool = True, controller_paths: Iterable[str | Path] = ()) -> tuple[RunDir, Path]:
+def write_compose(
+    scenario: Scenario,
+    out_dir: str | Path,
+    compose_file: str | Path | None = None,
+    *,
+    run_name: str | None = None,
+    image: str | None = None,
+    zones: int = 1,
+    publish_router: bool = True,
+    controller_paths: Iterable[str | Path] = (),
+) -> tuple[RunDir, Path]:
     """Prepare the run folder and write its compose file (default OUT/compose.yaml).
 
     With `controller_paths`, the image's own SWARMBED_CONTROLLER_PATH (its `--with` folders)
@@ -162,12 +210,21 @@ def write_compose(scenario: Scenario, out_dir: str | Path, compose_file: str | P
     rd = rundir.prepare(scenario, out_dir, run_name)
     path = Path(compose_file) if compose_file else rd.path / "compose.yaml"
     baked = image_env(image, CONTROLLER_PATH_ENV) if controller_paths else ""
-    spec = compose_spec(scenario, rd, image=image, zones=zones, publish_router=publish_router,
-                        controller_paths=controller_paths, image_controller_path=baked)
+    spec = compose_spec(
+        scenario,
+        rd,
+        image=image,
+        zones=zones,
+        publish_router=publish_router,
+        controller_paths=controller_paths,
+        image_controller_path=baked,
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
-    header = (f"# swarmbed {version()}: run {rd.run} of scenario {scenario.name!r}, {len(scenario.robot_ids)} robots.\n"
-              f"# docker compose -p {compose_project(rd.run)} -f {path} up --abort-on-container-exit --exit-code-from world\n"
-              f"# or, surviving robots killed on purpose: swarmbed deploy up {path}\n")
+    header = (
+        f"# swarmbed {version()}: run {rd.run} of scenario {scenario.name!r}, {len(scenario.robot_ids)} robots.\n"
+        f"# docker compose -p {compose_project(rd.run)} -f {path} up --abort-on-container-exit --exit-code-from world\n"
+        f"# or, surviving robots killed on purpose: swarmbed deploy up {path}\n"
+    )
     path.write_text(header + files.dump_yaml([spec]))
     rundir.update_meta(rd, backend="docker", compose_file=str(path.resolve()), compose_project=compose_project(rd.run))
     return rd, path
@@ -194,8 +251,9 @@ class ComposeOutcome:
     exit_codes: dict[str, int | None]  # each service's container (None: still running when it was saved)
 
 
-def execute_compose(compose_file: str | Path, run_dir: str | Path | None = None,
-                    timeout_s: float = 600.0, view_url: str | None = None) -> ComposeOutcome:
+def execute_compose(
+    compose_file: str | Path, run_dir: str | Path | None = None, timeout_s: float = 600.0, view_url: str | None = None
+) -> ComposeOutcome:
     """run_compose, with the faults carried out and every container's exit code.
 
     `up -d`, then wait for the world container (not `--abort-on-container-exit`: a robot
@@ -232,9 +290,13 @@ def execute_compose(compose_file: str | Path, run_dir: str | Path | None = None,
     t = time.monotonic()
     try:
         try:
-            run_host(base + ["up", "-d", "--no-build"], what="compose up", timeout=timeout_s,
-                 fix=f"the containers' logs are in {rd.logs}/; a missing image: swarmbed deploy image "
-                     f"(this file needs {meta.get('image')})")
+            run_host(
+                base + ["up", "-d", "--no-build"],
+                what="compose up",
+                timeout=timeout_s,
+                fix=f"the containers' logs are in {rd.logs}/; a missing image: swarmbed deploy image "
+                f"(this file needs {meta.get('image')})",
+            )
         except subprocess.TimeoutExpired:
             say(f"compose up did not finish in {timeout_s:.0f} s: stopping the run")
             return ComposeOutcome(124, [], {})
@@ -242,8 +304,10 @@ def execute_compose(compose_file: str | Path, run_dir: str | Path | None = None,
         t = time.monotonic()
         endpoint = _publish_endpoint(rd, meta)
         if plan and endpoint is None:
-            raise DeployError(f"{compose_file}: the scenario schedules process faults, which need the router "
-                              "published on the host: write the file without --no-publish")
+            raise DeployError(
+                f"{compose_file}: the scenario schedules process faults, which need the router "
+                "published on the host: write the file without --no-publish"
+            )
         if endpoint is not None:  # the scheduled process faults, and the live ones of `swarmbed fault`
             driver = ContainerFaults(rd, plan, endpoint)
         if viewer is not None:
@@ -264,8 +328,10 @@ def execute_compose(compose_file: str | Path, run_dir: str | Path | None = None,
             driver.close()  # no fault after the end
         # a paused robot (scheduled, or frozen live by `swarmbed fault`) could not take its
         # SIGTERM: thawed, it stops cleanly instead of being killed after the grace period
-        paused = run_host(["docker", "ps", "-q", "--filter", "status=paused", "--filter", f"label=swarmbed.run={meta['run']}"],
-                      what="docker ps").stdout.split()
+        paused = run_host(
+            ["docker", "ps", "-q", "--filter", "status=paused", "--filter", f"label=swarmbed.run={meta['run']}"],
+            what="docker ps",
+        ).stdout.split()
         if paused:
             subprocess.run(["docker", "unpause", *paused], capture_output=True)
         clients = [n for n in spec["services"] if n.startswith("robot-")] + ["radio"]
@@ -302,9 +368,17 @@ def _save_logs(run: str, logs_dir: Path) -> dict[str, int | None]:
     logs_dir.mkdir(parents=True, exist_ok=True)
     codes: dict[str, int | None] = {}
     for cid in containers(run=run):
-        info = subprocess.run(["docker", "inspect", "-f",
-                               '{{index .Config.Labels "com.docker.compose.service"}}|{{.State.Status}}|{{.State.ExitCode}}',
-                               cid], capture_output=True, text=True)
+        info = subprocess.run(
+            [
+                "docker",
+                "inspect",
+                "-f",
+                '{{index .Config.Labels "com.docker.compose.service"}}|{{.State.Status}}|{{.State.ExitCode}}',
+                cid,
+            ],
+            capture_output=True,
+            text=True,
+        )
         name, status, code = (info.stdout.strip().split("|") + ["", "", ""])[:3]
         name = name or cid[:12]  # not a compose service (or inspect failed): the container's id
         codes[name] = int(code) if status == "exited" and code.lstrip("-").isdigit() else None
@@ -313,9 +387,16 @@ def _save_logs(run: str, logs_dir: Path) -> dict[str, int | None]:
     return dict(sorted(codes.items()))
 
 
-def run_scenario_docker(scenario: Scenario, out_dir: str | Path, *, timeout_s: float | None = None,
-                        zones: int = 1, view: bool = False, view_url: str | None = None,
-                        controller_paths: Iterable[str | Path] = ()) -> int:
+def run_scenario_docker(
+    scenario: Scenario,
+    out_dir: str | Path,
+    *,
+    timeout_s: float | None = None,
+    zones: int = 1,
+    view: bool = False,
+    view_url: str | None = None,
+    controller_paths: Iterable[str | Path] = (),
+) -> int:
     """`swarmbed run --backend docker`: write the compose file, run it, write summary.json.
 
     `controller_paths`: controller folders mounted in the robots' containers (`swarmbed run
@@ -340,9 +421,13 @@ def run_scenario_docker(scenario: Scenario, out_dir: str | Path, *, timeout_s: f
             for k in f["robots"]:
                 restarts[f"robot-{k}"] = restarts.get(f"robot-{k}", 0) + 1
     summary = write_summary(
-        rd, scenario, wall_time_s=time.monotonic() - t0,
+        rd,
+        scenario,
+        wall_time_s=time.monotonic() - t0,
         failure=None if code == 0 else f"the world server's container exited {code}",
-        interrupted=False, faults=outcome.faults, exit_codes={**outcome.exit_codes, "world": code},
+        interrupted=False,
+        faults=outcome.faults,
+        exit_codes={**outcome.exit_codes, "world": code},
         restarts=restarts,
     )
     print(f"{scenario.name}: {'success' if summary.get('success') else 'no success'}; run folder {rd.path}")

@@ -27,7 +27,9 @@ def robot_container(run: str, robot_id: int) -> str:
     """The container id of robot `robot_id` of run `run` (by label, whatever compose named it)."""
     ids = containers(run=run, robot=str(robot_id))
     if not ids:
-        raise DeployError(f"run {run} has no container for robot {robot_id} (docker ps -a --filter label=swarmbed.run={run})")
+        raise DeployError(
+            f"run {run} has no container for robot {robot_id} (docker ps -a --filter label=swarmbed.run={run})"
+        )
     return ids[0]
 
 
@@ -73,8 +75,10 @@ def docker_fault(run: str, kind: str, robots: Iterable[int]) -> list[str]:
     """A process fault on containers: kill, freeze, thaw, restart or respawn (start a killed
     one again: `LiveProcessFault`'s steps) each robot."""
     act: dict[str, Callable[[str, int], str]] = {
-        "kill": kill_robot_container, "freeze": pause_robot_container,
-        "thaw": unpause_robot_container, "restart": restart_robot_container,
+        "kill": kill_robot_container,
+        "freeze": pause_robot_container,
+        "thaw": unpause_robot_container,
+        "restart": restart_robot_container,
         "respawn": start_robot_container,
     }
     if kind not in act:

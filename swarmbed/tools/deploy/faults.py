@@ -76,17 +76,25 @@ class ContainerFaults:
     reproducible however late `docker kill` lands.
     """
 
-    def __init__(self, rd: RunDir, plan: list[faults.Planned], endpoint: str,
-                 act: Callable[[str, str, Iterable[int]], list[str]] | None = None):
+    def __init__(
+        self,
+        rd: RunDir,
+        plan: list[faults.Planned],
+        endpoint: str,
+        act: Callable[[str, str, Iterable[int]], list[str]] | None = None,
+    ):
         from swarmbed.core import bus, credentials, wire
 
         self.keys = wire.Keys(rd.run)
         self.session = bus.open_session([endpoint], credentials.load_secret(rd.secret("control")))
         events = bus.publisher(self.session, self.keys.events)
-        self.runner = FaultRunner(ContainerRobots(rd.run, act or docker_fault), plan,
-                                  lambda ev: events.put(wire.encode(ev))).start()
-        self.subs = [bus.subscribe(self.session, self.keys.clock, self._on_clock),
-                     bus.subscribe(self.session, self.keys.control, self._on_control)]
+        self.runner = FaultRunner(
+            ContainerRobots(rd.run, act or docker_fault), plan, lambda ev: events.put(wire.encode(ev))
+        ).start()
+        self.subs = [
+            bus.subscribe(self.session, self.keys.clock, self._on_clock),
+            bus.subscribe(self.session, self.keys.control, self._on_control),
+        ]
         self.closed = False
 
     def _on_clock(self, _key: str, payload: bytes) -> None:

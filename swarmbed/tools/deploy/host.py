@@ -38,8 +38,10 @@ def run_host(argv: list[str], *, what: str, fix: str = "", **kw) -> subprocess.C
     proc = subprocess.run(argv, text=True, capture_output=True, **kw)
     if proc.returncode != 0:
         tail = "\n".join((proc.stderr or proc.stdout or "").strip().splitlines()[-15:])
-        raise DeployError(f"{what} failed (exit {proc.returncode}): {' '.join(argv[:6])} ...\n{tail}"
-                          + (f"\nfix: {fix}" if fix else ""))
+        raise DeployError(
+            f"{what} failed (exit {proc.returncode}): {' '.join(argv[:6])} ...\n{tail}"
+            + (f"\nfix: {fix}" if fix else "")
+        )
     return proc
 
 
@@ -50,8 +52,9 @@ def image_id(tag: str) -> str | None:
 
 def image_env(tag: str, name: str) -> str:
     """The value the image `tag` sets for environment variable `name` ("" if none, or no such image)."""
-    out = subprocess.run(["docker", "image", "inspect", "-f", "{{json .Config.Env}}", tag],
-                         capture_output=True, text=True)
+    out = subprocess.run(
+        ["docker", "image", "inspect", "-f", "{{json .Config.Env}}", tag], capture_output=True, text=True
+    )
     if out.returncode != 0:
         return ""
     for entry in json.loads(out.stdout or "null") or []:

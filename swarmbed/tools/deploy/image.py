@@ -139,18 +139,29 @@ def ensure_base_image(recipe: BaseRecipe, cache: Path) -> str:
         partial = tarball.with_suffix(".partial.tar")
         t0 = time.monotonic()
         say(f"making the Debian {recipe.suite} root file system from {recipe.mirror} (once; ~30 s)")
-        run_host(recipe.mmdebstrap_argv(partial), what="mmdebstrap",
-             fix="check that the mirror in /etc/apt/sources.list* answers (apt-get update)")
+        run_host(
+            recipe.mmdebstrap_argv(partial),
+            what="mmdebstrap",
+            fix="check that the mirror in /etc/apt/sources.list* answers (apt-get update)",
+        )
         partial.rename(tarball)  # only a complete tarball is ever cached
         say(f"root file system: {tarball.stat().st_size / 1e6:.0f} MB in {time.monotonic() - t0:.0f} s")
     digest = _sha256(tarball)
     run_host(
-        ["docker", "import",
-         "--change", "ENV PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin",
-         "--change", 'CMD ["/bin/sh"]',
-         "--message", f"mmdebstrap {recipe.suite} rootfs sha256:{digest}",
-         str(tarball), recipe.tag],
-        what="docker import", fix="is the Docker engine running? (docker info)",
+        [
+            "docker",
+            "import",
+            "--change",
+            "ENV PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin",
+            "--change",
+            'CMD ["/bin/sh"]',
+            "--message",
+            f"mmdebstrap {recipe.suite} rootfs sha256:{digest}",
+            str(tarball),
+            recipe.tag,
+        ],
+        what="docker import",
+        fix="is the Docker engine running? (docker info)",
     )
     say(f"base {recipe.tag}: imported")
     return recipe.tag
@@ -160,8 +171,10 @@ def _ensure_mmdebstrap() -> None:
     """mmdebstrap, installed from Debian's packages when we are root (as CI is), else the fix."""
     if shutil.which("mmdebstrap"):
         return
-    fix = ("apt-get update && apt-get install -y mmdebstrap "
-           f"(or pass --base-image {DEFAULT_BASE} where a registry is reachable)")
+    fix = (
+        "apt-get update && apt-get install -y mmdebstrap "
+        f"(or pass --base-image {DEFAULT_BASE} where a registry is reachable)"
+    )
     if os.geteuid() != 0 or shutil.which("apt-get") is None:
         raise DeployError(f"mmdebstrap is needed to make the base image without a registry.\nfix: {fix}")
     say("installing mmdebstrap (apt-get)")
@@ -188,8 +201,9 @@ def _drop_replaced(image_id: str) -> None:
     Each code change would otherwise leave a nameless image behind. One with another tag is
     left alone, and `docker rmi` without -f refuses one a container (even a stopped one) uses.
     """
-    out = subprocess.run(["docker", "image", "inspect", "-f", "{{len .RepoTags}}", image_id],
-                         capture_output=True, text=True)
+    out = subprocess.run(
+        ["docker", "image", "inspect", "-f", "{{len .RepoTags}}", image_id], capture_output=True, text=True
+    )
     if out.returncode == 0 and out.stdout.strip() == "0":
         subprocess.run(["docker", "rmi", image_id], capture_output=True)
 
@@ -200,8 +214,9 @@ def _drop_replaced(image_id: str) -> None:
 IMAGE_LEAVES_OUT = ("rerun-sdk", "matplotlib")
 
 
-def runtime_requirements(dist: str = "swarmbed", leave_out: Iterable[str] = (),
-                         extras: Iterable[str] = ()) -> list[str]:
+def runtime_requirements(
+    dist: str = "swarmbed", leave_out: Iterable[str] = (), extras: Iterable[str] = ()
+) -> list[str]:
     """`name==version` for every runtime dependency of `dist` (and of its `extras`), as
     installed in this venv, but for `leave_out` and what only they need.
 
@@ -210,7 +225,8 @@ def runtime_requirements(dist: str = "swarmbed", leave_out: Iterable[str] = (),
     skip = {canonicalize_name(n) for n in leave_out}
     pins: dict[str, str] = {}
     todo: list[tuple[Requirement, frozenset[str]]] = [
-        (Requirement(r), frozenset({"", *extras})) for r in metadata.requires(dist) or []
+        (Requirement(r), frozenset({"", *extras}))
+        for r in metadata.requires(dist) or []
         if canonicalize_name(Requirement(r).name) not in skip
     ]
     while todo:
@@ -266,8 +282,11 @@ def ensure_wheels(pins: list[str], wheel_dir: Path) -> list[Path]:
     if missing:
         say(f"fetching {len(missing)} wheels into {wheel_dir} (once)")
         # --no-deps: the pins are already the whole closure; pip wheel builds any sdist-only pin
-        run_host([sys.executable, "-m", "pip", "wheel", "--no-deps", "--wheel-dir", str(wheel_dir), *missing],
-             what="pip wheel", fix="the package index must be reachable once to fill the wheel cache")
+        run_host(
+            [sys.executable, "-m", "pip", "wheel", "--no-deps", "--wheel-dir", str(wheel_dir), *missing],
+            what="pip wheel",
+            fix="the package index must be reachable once to fill the wheel cache",
+        )
         have = list(wheel_dir.glob("*.whl"))
     chosen = []
     for p in pins:
@@ -279,8 +298,20 @@ def ensure_wheels(pins: list[str], wheel_dir: Path) -> list[Path]:
 
 
 # what of a source checkout never goes into the project's wheel (its clean copy leaves it out)
-SOURCE_IGNORE = shutil.ignore_patterns(".git", ".venv", "runs", ".cache", "__pycache__", "*.egg-info", "build",
-                                       "dist", ".pytest_cache", ".ruff_cache", ".hypothesis", "*.rrd")
+SOURCE_IGNORE = shutil.ignore_patterns(
+    ".git",
+    ".venv",
+    "runs",
+    ".cache",
+    "__pycache__",
+    "*.egg-info",
+    "build",
+    "dist",
+    ".pytest_cache",
+    ".ruff_cache",
+    ".hypothesis",
+    "*.rrd",
+)
 
 
 def build_project_wheel(out_dir: Path, cache: Path, source: Path | None = None) -> Path:
@@ -300,15 +331,32 @@ def build_project_wheel(out_dir: Path, cache: Path, source: Path | None = None) 
     backend = cache / "build-backend"
     backend.mkdir(parents=True, exist_ok=True)
     if not list(backend.glob("setuptools-*.whl")):
-        run_host([sys.executable, "-m", "pip", "download", "--only-binary=:all:", "--dest", str(backend),
-             "setuptools>=68"], what="pip download setuptools")
+        run_host(
+            [sys.executable, "-m", "pip", "download", "--only-binary=:all:", "--dest", str(backend), "setuptools>=68"],
+            what="pip download setuptools",
+        )
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="swarmbed-src-") as tmp:
         src = Path(tmp) / "src"
         shutil.copytree(source, src, ignore=SOURCE_IGNORE, symlinks=True)
         env = dict(os.environ, SOURCE_DATE_EPOCH="315532800", PIP_FIND_LINKS=str(backend))
-        run_host([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-index", "--find-links", str(backend),
-             "--wheel-dir", str(out_dir), str(src)], what="pip wheel (the project)", env=env)
+        run_host(
+            [
+                sys.executable,
+                "-m",
+                "pip",
+                "wheel",
+                "--no-deps",
+                "--no-index",
+                "--find-links",
+                str(backend),
+                "--wheel-dir",
+                str(out_dir),
+                str(src),
+            ],
+            what="pip wheel (the project)",
+            env=env,
+        )
     wheels = sorted(out_dir.glob("swarmbed-*.whl"))
     if len(wheels) != 1:
         raise DeployError(f"expected one swarmbed wheel in {out_dir}, found {[w.name for w in wheels]}")
@@ -329,8 +377,7 @@ def repack_installed(out_dir: Path, dist: str = "swarmbed") -> Path:
     """
     d = metadata.distribution(dist)
     site = Path(str(d.locate_file("")))
-    info = next((f.parts[0] for f in d.files or [] if f.name == "METADATA" and f.parts[0].endswith(".dist-info")),
-                None)
+    info = next((f.parts[0] for f in d.files or [] if f.name == "METADATA" and f.parts[0].endswith(".dist-info")), None)
     if info is None:
         raise DeployError(f"{dist}: no .dist-info among its installed files; reinstall it")
     entries = []
@@ -342,10 +389,13 @@ def repack_installed(out_dir: Path, dist: str = "swarmbed") -> Path:
             continue
         entries.append(rel)
     if not any(e.endswith("/cli.py") for e in entries):
-        raise DeployError(f"{dist} is not installed from a wheel here (an editable install?): "
-                          "pass --source CHECKOUT to build from the source")
-    tags = [line.split(":", 1)[1].strip() for line in (d.read_text("WHEEL") or "").splitlines()
-            if line.startswith("Tag:")]
+        raise DeployError(
+            f"{dist} is not installed from a wheel here (an editable install?): "
+            "pass --source CHECKOUT to build from the source"
+        )
+    tags = [
+        line.split(":", 1)[1].strip() for line in (d.read_text("WHEEL") or "").splitlines() if line.startswith("Tag:")
+    ]
     wheel_tags = tags[0] if tags else "py3-none-any"
     name = f"{canonicalize_name(dist).replace('-', '_')}-{d.version}-{wheel_tags}.whl"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -363,8 +413,7 @@ def repack_installed(out_dir: Path, dist: str = "swarmbed") -> Path:
     return path
 
 
-def write_context(context: Path, cache: Path, source: Path | None = None,
-                  with_dirs: Iterable[str | Path] = ()) -> Path:
+def write_context(context: Path, cache: Path, source: Path | None = None, with_dirs: Iterable[str | Path] = ()) -> Path:
     """The build context the Dockerfile expects: requirements.txt, wheels/, project/, and
     controllers/ with each `--with` folder (the Dockerfile then copies them in last)."""
     source = source or CHECKOUT
@@ -383,14 +432,18 @@ def write_context(context: Path, cache: Path, source: Path | None = None,
         _link_or_copy(w, context / "wheels" / w.name)
     (context / "requirements.txt").write_text(
         f"# the runtime closure of swarmbed but {', '.join(IMAGE_LEAVES_OUT)}, pinned by {pinned_by}\n"
-        + "\n".join(pins) + "\n"
+        + "\n".join(pins)
+        + "\n"
     )
     build_project_wheel(context / "project", cache, source)
     dockerfile = files.data("Dockerfile").read_text()
     if baked:
         for host, target in baked:
-            shutil.copytree(host, context / "controllers" / Path(target).name,
-                            ignore=shutil.ignore_patterns("__pycache__", "*.pyc", ".git"))
+            shutil.copytree(
+                host,
+                context / "controllers" / Path(target).name,
+                ignore=shutil.ignore_patterns("__pycache__", "*.pyc", ".git"),
+            )
         # the last layer, so a controller change rebuilds only it; readable by any uid the
         # containers run as (the caller's, or 10001 on a cluster)
         dockerfile += (
@@ -410,9 +463,16 @@ def _link_or_copy(src: Path, dst: Path) -> None:
         shutil.copy2(src, dst)
 
 
-def build_image(*, tag: str | None = None, base_image: str | None = None, cache: Path | None = None,
-                mirror: str | None = None, base_repository: str = "swarmbed-base",
-                source: Path | None = None, with_dirs: Iterable[str | Path] = ()) -> tuple[str, dict[str, float]]:
+def build_image(
+    *,
+    tag: str | None = None,
+    base_image: str | None = None,
+    cache: Path | None = None,
+    mirror: str | None = None,
+    base_repository: str = "swarmbed-base",
+    source: Path | None = None,
+    with_dirs: Iterable[str | Path] = (),
+) -> tuple[str, dict[str, float]]:
     """Build `swarmbed:<version>` from the source checkout `source` (default: this one, or
     the installed wheel), with the controller folders `with_dirs` in it; returns the tag
     and the seconds each step took."""
@@ -435,10 +495,22 @@ def build_image(*, tag: str | None = None, base_image: str | None = None, cache:
         say(f"docker build {tag} from {base_image}")
         before = image_id(tag)
         # the legacy builder: this engine has no buildx, and the Dockerfile needs nothing newer
-        run_host(["docker", "build", "--build-arg", f"BASE_IMAGE={base_image}", "--label",
-              f"org.opencontainers.image.version={version()}", "-t", tag, str(context)],
-             what="docker build", env=dict(os.environ, DOCKER_BUILDKIT="0"),
-             fix="see the build output above; `docker info` must answer")
+        run_host(
+            [
+                "docker",
+                "build",
+                "--build-arg",
+                f"BASE_IMAGE={base_image}",
+                "--label",
+                f"org.opencontainers.image.version={version()}",
+                "-t",
+                tag,
+                str(context),
+            ],
+            what="docker build",
+            env=dict(os.environ, DOCKER_BUILDKIT="0"),
+            fix="see the build output above; `docker info` must answer",
+        )
         times["docker_build_s"] = time.monotonic() - t
         if before is not None and before != image_id(tag):
             _drop_replaced(before)
@@ -458,5 +530,3 @@ def _build_lock(cache: Path):
             yield
         finally:
             fcntl.flock(f, fcntl.LOCK_UN)
-
-

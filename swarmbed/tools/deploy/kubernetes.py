@@ -29,9 +29,16 @@ def _contiguous(ids: list[int]) -> list[list[int]]:
     return runs
 
 
-def k8s_manifests(scenario: Scenario, rd: RunDir, *, image: str | None = None, zones: int = 1,
-                  namespace: str = "swarmbed", storage_class: str | None = None,
-                  zone_label: str = "swarmbed.io/zone") -> tuple[list[dict], list[dict]]:
+def k8s_manifests(
+    scenario: Scenario,
+    rd: RunDir,
+    *,
+    image: str | None = None,
+    zones: int = 1,
+    namespace: str = "swarmbed",
+    storage_class: str | None = None,
+    zone_label: str = "swarmbed.io/zone",
+) -> tuple[list[dict], list[dict]]:
     """(workloads, secrets): the run on a cluster, one zone per host, as Kubernetes objects.
 
     Zone z's router runs on the nodes labelled `swarmbed.io/zone=z`; its robots too, so
@@ -43,20 +50,33 @@ def k8s_manifests(scenario: Scenario, rd: RunDir, *, image: str | None = None, z
     conf = "/etc/swarmbed"
     common_labels = {"app.kubernetes.io/part-of": "swarmbed", "swarmbed.io/run": run}
     security = {
-        "runAsNonRoot": True, "runAsUser": 10001, "runAsGroup": 10001,
-        "readOnlyRootFilesystem": True, "allowPrivilegeEscalation": False,
+        "runAsNonRoot": True,
+        "runAsUser": 10001,
+        "runAsGroup": 10001,
+        "readOnlyRootFilesystem": True,
+        "allowPrivilegeEscalation": False,
         "capabilities": {"drop": ["ALL"]},
     }
-    env = [{"name": "HOME", "value": "/tmp"}, {"name": "PYTHONUNBUFFERED", "value": "1"},
-           {"name": "RUST_LOG", "value": "error"}]
+    env = [
+        {"name": "HOME", "value": "/tmp"},
+        {"name": "PYTHONUNBUFFERED", "value": "1"},
+        {"name": "RUST_LOG", "value": "error"},
+    ]
 
     def meta(name: str, **labels: str) -> dict:
         return {"name": name, "namespace": namespace, "labels": {**common_labels, **labels}}
 
     def container(name: str, args: list[str], mounts: list[dict], **extra) -> dict:
-        return {"name": name, "image": image, "args": args, "env": env + extra.pop("env", []),
-                "securityContext": security, "volumeMounts": [{"name": "tmp", "mountPath": "/tmp"}, *mounts],
-                "resources": {"requests": {"cpu": "50m", "memory": "96Mi"}}, **extra}
+        return {
+            "name": name,
+            "image": image,
+            "args": args,
+            "env": env + extra.pop("env", []),
+            "securityContext": security,
+            "volumeMounts": [{"name": "tmp", "mountPath": "/tmp"}, *mounts],
+            "resources": {"requests": {"cpu": "50m", "memory": "96Mi"}},
+            **extra,
+        }
 
     def scenario_volume() -> dict:
         return {"name": "scenario", "configMap": {"name": "scenario"}}
@@ -70,73 +90,157 @@ def k8s_manifests(scenario: Scenario, rd: RunDir, *, image: str | None = None, z
     secret_mount = {"name": "secret", "mountPath": f"{conf}/secrets", "readOnly": True}
 
     def client_args(argv: list[str], zone: int, user: str) -> list[str]:
-        return argv + ["--scenario", f"{conf}/scenario.toml", "--run", run,
-                       "--connect", f"tcp/{router_name(zone)}:{ROUTER_PORT}", "--secret", f"{conf}/secrets/{user}.json"]
+        return argv + [
+            "--scenario",
+            f"{conf}/scenario.toml",
+            "--run",
+            run,
+            "--connect",
+            f"tcp/{router_name(zone)}:{ROUTER_PORT}",
+            "--secret",
+            f"{conf}/secrets/{user}.json",
+        ]
 
     def node_selector(zone: int) -> dict:
         return {zone_label: str(zone)}
 
     docs: list[dict] = [
         {"apiVersion": "v1", "kind": "Namespace", "metadata": {"name": namespace, "labels": common_labels}},
-        {"apiVersion": "v1", "kind": "ConfigMap", "metadata": meta("scenario"),
-         "data": {"scenario.toml": rd.scenario.read_text(), "run.json": (rd.path / "run.json").read_text()}},
+        {
+            "apiVersion": "v1",
+            "kind": "ConfigMap",
+            "metadata": meta("scenario"),
+            "data": {"scenario.toml": rd.scenario.read_text(), "run.json": (rd.path / "run.json").read_text()},
+        },
         # only routers accept connections, and only on the Zenoh port: the compose file's internal network
-        {"apiVersion": "networking.k8s.io/v1", "kind": "NetworkPolicy", "metadata": meta("only-routers-listen"),
-         "spec": {"podSelector": {}, "policyTypes": ["Ingress"], "ingress": []}},
-        {"apiVersion": "networking.k8s.io/v1", "kind": "NetworkPolicy", "metadata": meta("routers-listen"),
-         "spec": {"podSelector": {"matchLabels": {"swarmbed.io/role": "router"}}, "policyTypes": ["Ingress"],
-                  "ingress": [{"from": [{"podSelector": {}}], "ports": [{"protocol": "TCP", "port": ROUTER_PORT}]}]}},
+        {
+            "apiVersion": "networking.k8s.io/v1",
+            "kind": "NetworkPolicy",
+            "metadata": meta("only-routers-listen"),
+            "spec": {"podSelector": {}, "policyTypes": ["Ingress"], "ingress": []},
+        },
+        {
+            "apiVersion": "networking.k8s.io/v1",
+            "kind": "NetworkPolicy",
+            "metadata": meta("routers-listen"),
+            "spec": {
+                "podSelector": {"matchLabels": {"swarmbed.io/role": "router"}},
+                "policyTypes": ["Ingress"],
+                "ingress": [{"from": [{"podSelector": {}}], "ports": [{"protocol": "TCP", "port": ROUTER_PORT}]}],
+            },
+        },
     ]
     secrets: list[dict] = [
-        {"apiVersion": "v1", "kind": "Secret", "type": "Opaque", "metadata": meta("router-credentials"),
-         "stringData": {"credentials.json": rd.credentials.read_text()}},
+        {
+            "apiVersion": "v1",
+            "kind": "Secret",
+            "type": "Opaque",
+            "metadata": meta("router-credentials"),
+            "stringData": {"credentials.json": rd.credentials.read_text()},
+        },
     ]
     for user in ("world", "radio", "recorder"):
-        secrets.append({"apiVersion": "v1", "kind": "Secret", "type": "Opaque", "metadata": meta(user),
-                        "stringData": {f"{user}.json": rd.secret(user).read_text()}})
+        secrets.append(
+            {
+                "apiVersion": "v1",
+                "kind": "Secret",
+                "type": "Opaque",
+                "metadata": meta(user),
+                "stringData": {f"{user}.json": rd.secret(user).read_text()},
+            }
+        )
 
     for z in range(zones):
         name = router_name(z)
         labels = {"swarmbed.io/role": "router", "swarmbed.io/zone": str(z)}
-        args = ["router", "--scenario", f"{conf}/scenario.toml", "--run", run,
-                "--credentials", "/var/run/swarmbed/credentials.json", "--listen", f"tcp/0.0.0.0:{ROUTER_PORT}",
-                "--index", str(z)]
+        args = [
+            "router",
+            "--scenario",
+            f"{conf}/scenario.toml",
+            "--run",
+            run,
+            "--credentials",
+            "/var/run/swarmbed/credentials.json",
+            "--listen",
+            f"tcp/0.0.0.0:{ROUTER_PORT}",
+            "--index",
+            str(z),
+        ]
         for other in range(z):
             args += ["--connect", f"tcp/{router_name(other)}:{ROUTER_PORT}"]
         pod = {
             "metadata": {"labels": {**common_labels, **labels}},
             "spec": {
                 "nodeSelector": node_selector(z),
-                "containers": [container(
-                    "router", args,
-                    # the router writes its user dictionary beside credentials.json: an in-memory
-                    # folder with the secret file mounted into it
-                    [scn_mount, {"name": "router-state", "mountPath": "/var/run/swarmbed"},
-                     {"name": "credentials", "mountPath": "/var/run/swarmbed/credentials.json",
-                      "subPath": "credentials.json", "readOnly": True}],
-                    ports=[{"name": "zenoh", "containerPort": ROUTER_PORT, "protocol": "TCP"}],
-                    readinessProbe={"tcpSocket": {"port": ROUTER_PORT}, "periodSeconds": 1},
-                )],
-                "volumes": [tmp, scenario_volume(), {"name": "router-state", "emptyDir": {"medium": "Memory"}},
-                            {"name": "credentials", "secret": {"secretName": "router-credentials", "defaultMode": 0o440}}],
+                "containers": [
+                    container(
+                        "router",
+                        args,
+                        # the router writes its user dictionary beside credentials.json: an in-memory
+                        # folder with the secret file mounted into it
+                        [
+                            scn_mount,
+                            {"name": "router-state", "mountPath": "/var/run/swarmbed"},
+                            {
+                                "name": "credentials",
+                                "mountPath": "/var/run/swarmbed/credentials.json",
+                                "subPath": "credentials.json",
+                                "readOnly": True,
+                            },
+                        ],
+                        ports=[{"name": "zenoh", "containerPort": ROUTER_PORT, "protocol": "TCP"}],
+                        readinessProbe={"tcpSocket": {"port": ROUTER_PORT}, "periodSeconds": 1},
+                    )
+                ],
+                "volumes": [
+                    tmp,
+                    scenario_volume(),
+                    {"name": "router-state", "emptyDir": {"medium": "Memory"}},
+                    {"name": "credentials", "secret": {"secretName": "router-credentials", "defaultMode": 0o440}},
+                ],
                 "securityContext": {"fsGroup": 10001},
             },
         }
-        docs.append({"apiVersion": "apps/v1", "kind": "Deployment", "metadata": meta(name, **labels),
-                     "spec": {"replicas": 1, "selector": {"matchLabels": labels}, "template": pod}})
-        docs.append({"apiVersion": "v1", "kind": "Service", "metadata": meta(name, **labels),
-                     "spec": {"selector": labels, "ports": [{"name": "zenoh", "port": ROUTER_PORT,
-                                                             "targetPort": ROUTER_PORT, "protocol": "TCP"}]}})
+        docs.append(
+            {
+                "apiVersion": "apps/v1",
+                "kind": "Deployment",
+                "metadata": meta(name, **labels),
+                "spec": {"replicas": 1, "selector": {"matchLabels": labels}, "template": pod},
+            }
+        )
+        docs.append(
+            {
+                "apiVersion": "v1",
+                "kind": "Service",
+                "metadata": meta(name, **labels),
+                "spec": {
+                    "selector": labels,
+                    "ports": [{"name": "zenoh", "port": ROUTER_PORT, "targetPort": ROUTER_PORT, "protocol": "TCP"}],
+                },
+            }
+        )
 
     for z, ids in enumerate(zones_of(scenario.robot_ids, zones)):
         for block in _contiguous(ids):
             set_name = f"robots-z{z}" if block == ids else f"robots-z{z}-from-{block[0]}"
             labels = {"swarmbed.io/role": "robot", "swarmbed.io/zone": str(z), "swarmbed.io/set": set_name}
             # a pod sees the secrets of its own set only (a StatefulSet's pods share one template)
-            secrets.append({"apiVersion": "v1", "kind": "Secret", "type": "Opaque", "metadata": meta(set_name),
-                            "stringData": {f"robot-{k}.json": rd.secret(f"robot-{k}").read_text() for k in block}})
-            robot_env = [{"name": "ROBOT_ID", "valueFrom": {"fieldRef": {
-                "fieldPath": "metadata.labels['apps.kubernetes.io/pod-index']"}}}]
+            secrets.append(
+                {
+                    "apiVersion": "v1",
+                    "kind": "Secret",
+                    "type": "Opaque",
+                    "metadata": meta(set_name),
+                    "stringData": {f"robot-{k}.json": rd.secret(f"robot-{k}").read_text() for k in block},
+                }
+            )
+            robot_env = [
+                {
+                    "name": "ROBOT_ID",
+                    "valueFrom": {"fieldRef": {"fieldPath": "metadata.labels['apps.kubernetes.io/pod-index']"}},
+                }
+            ]
             args = ["agent", "--id", "$(ROBOT_ID)"] + client_args([], z, "robot-$(ROBOT_ID)")
             pod = {
                 "metadata": {"labels": {**common_labels, **labels}},
@@ -148,13 +252,29 @@ def k8s_manifests(scenario: Scenario, rd: RunDir, *, image: str | None = None, z
                     "terminationGracePeriodSeconds": 5,
                 },
             }
-            docs.append({"apiVersion": "v1", "kind": "Service", "metadata": meta(set_name, **labels),
-                         "spec": {"clusterIP": "None", "selector": labels}})
-            docs.append({"apiVersion": "apps/v1", "kind": "StatefulSet", "metadata": meta(set_name, **labels),
-                         "spec": {"serviceName": set_name, "replicas": len(block),
-                                  "ordinals": {"start": block[0]},  # pod index = robot id
-                                  "podManagementPolicy": "Parallel",
-                                  "selector": {"matchLabels": labels}, "template": pod}})
+            docs.append(
+                {
+                    "apiVersion": "v1",
+                    "kind": "Service",
+                    "metadata": meta(set_name, **labels),
+                    "spec": {"clusterIP": "None", "selector": labels},
+                }
+            )
+            docs.append(
+                {
+                    "apiVersion": "apps/v1",
+                    "kind": "StatefulSet",
+                    "metadata": meta(set_name, **labels),
+                    "spec": {
+                        "serviceName": set_name,
+                        "replicas": len(block),
+                        "ordinals": {"start": block[0]},  # pod index = robot id
+                        "podManagementPolicy": "Parallel",
+                        "selector": {"matchLabels": labels},
+                        "template": pod,
+                    },
+                }
+            )
 
     pvc_spec: dict = {"accessModes": ["ReadWriteOnce"], "resources": {"requests": {"storage": "2Gi"}}}
     if storage_class:
@@ -162,28 +282,51 @@ def k8s_manifests(scenario: Scenario, rd: RunDir, *, image: str | None = None, z
     docs.append({"apiVersion": "v1", "kind": "PersistentVolumeClaim", "metadata": meta("run"), "spec": pvc_spec})
     run_mount = {"name": "run", "mountPath": "/run"}
     servers = [
-        container("recorder", client_args(["record"], 0, "recorder") + ["--out", "/run"],
-                  [scn_mount, run_mount, {"name": "recorder", "mountPath": f"{conf}/secrets", "readOnly": True}]),
-        container("radio", client_args(["radio"], 0, "radio") + ["--out", "/run"],
-                  [scn_mount, run_mount, {"name": "radio", "mountPath": f"{conf}/secrets", "readOnly": True}]),
-        container("world", client_args(["world"], 0, "world") + ["--out", "/run"],
-                  [scn_mount, run_mount, {"name": "world", "mountPath": f"{conf}/secrets", "readOnly": True}]),
+        container(
+            "recorder",
+            client_args(["record"], 0, "recorder") + ["--out", "/run"],
+            [scn_mount, run_mount, {"name": "recorder", "mountPath": f"{conf}/secrets", "readOnly": True}],
+        ),
+        container(
+            "radio",
+            client_args(["radio"], 0, "radio") + ["--out", "/run"],
+            [scn_mount, run_mount, {"name": "radio", "mountPath": f"{conf}/secrets", "readOnly": True}],
+        ),
+        container(
+            "world",
+            client_args(["world"], 0, "world") + ["--out", "/run"],
+            [scn_mount, run_mount, {"name": "world", "mountPath": f"{conf}/secrets", "readOnly": True}],
+        ),
     ]
     labels = {"swarmbed.io/role": "servers", "swarmbed.io/zone": "0"}
-    docs.append({
-        "apiVersion": "batch/v1", "kind": "Job", "metadata": meta("servers", **labels),
-        "spec": {"backoffLimit": 0, "template": {
-            "metadata": {"labels": {**common_labels, **labels}},
+    docs.append(
+        {
+            "apiVersion": "batch/v1",
+            "kind": "Job",
+            "metadata": meta("servers", **labels),
             "spec": {
-                "restartPolicy": "Never",
-                "nodeSelector": node_selector(0),
-                "containers": servers,
-                "volumes": [tmp, scenario_volume(), {"name": "run", "persistentVolumeClaim": {"claimName": "run"}}]
-                + [{"name": u, "secret": {"secretName": u, "defaultMode": 0o440}} for u in ("world", "radio", "recorder")],
-                "securityContext": {"fsGroup": 10001},
+                "backoffLimit": 0,
+                "template": {
+                    "metadata": {"labels": {**common_labels, **labels}},
+                    "spec": {
+                        "restartPolicy": "Never",
+                        "nodeSelector": node_selector(0),
+                        "containers": servers,
+                        "volumes": [
+                            tmp,
+                            scenario_volume(),
+                            {"name": "run", "persistentVolumeClaim": {"claimName": "run"}},
+                        ]
+                        + [
+                            {"name": u, "secret": {"secretName": u, "defaultMode": 0o440}}
+                            for u in ("world", "radio", "recorder")
+                        ],
+                        "securityContext": {"fsGroup": 10001},
+                    },
+                },
             },
-        }},
-    })
+        }
+    )
     return docs, secrets
 
 
@@ -196,8 +339,10 @@ def write_manifests(scenario: Scenario, out_dir: str | Path, *, run_name: str | 
         errors = validate_k8s(d)
         if errors:
             raise DeployError(f"generated {d['kind']} {d['metadata']['name']} is invalid: {errors[0]}")
-    head = (f"# swarmbed {version()}: run {rd.run} of {scenario.name!r}, {len(scenario.robot_ids)} robots in "
-            f"{kw.get('zones', 1)} zone(s)\n# kubectl apply -f secrets.yaml -f swarmbed.yaml\n")
+    head = (
+        f"# swarmbed {version()}: run {rd.run} of {scenario.name!r}, {len(scenario.robot_ids)} robots in "
+        f"{kw.get('zones', 1)} zone(s)\n# kubectl apply -f secrets.yaml -f swarmbed.yaml\n"
+    )
     work = out / "swarmbed.yaml"
     work.write_text(head + files.dump_yaml(docs))
     sec = out / "secrets.yaml"

@@ -45,7 +45,7 @@ def zones_of(robot_ids: Iterable[int], zones: int) -> list[list[int]]:
     out, i = [], 0
     for z in range(zones):
         n = size + (1 if z < extra else 0)
-        out.append(ids[i:i + n])
+        out.append(ids[i : i + n])
         i += n
     return out
 
@@ -58,8 +58,6 @@ def compose_project(run: str) -> str:
     return "swarmbed-" + re.sub(r"[^a-z0-9_-]", "", run.lower())
 
 
-
-
 def controller_folders(dirs: Iterable[str | Path], root: str) -> list[tuple[Path, str]]:
     """(host folder, its place under `root` in a container) for each controller folder,
     named after the folder; two of one name, or a folder that is not there, is an error."""
@@ -70,8 +68,9 @@ def controller_folders(dirs: Iterable[str | Path], root: str) -> list[tuple[Path
             raise ConfigError(f"controller folder {d}: not a folder (expected a folder of controller modules)")
         target = f"{root}/{host.name}"
         if any(t == target for _h, t in out):
-            raise ConfigError(f"controller folders {[str(h) for h, _t in out]} and {host}: two named {host.name!r}; "
-                              "rename one")
+            raise ConfigError(
+                f"controller folders {[str(h) for h, _t in out]} and {host}: two named {host.name!r}; rename one"
+            )
         out.append((host, target))
     return out
 

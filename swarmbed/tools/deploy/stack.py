@@ -121,9 +121,17 @@ def _nodes(nodes: list[str] | None, zones: int) -> list[str]:
     return nodes
 
 
-def stack_spec(scenario: Scenario, rd: RunDir, *, image: str | None = None, zones: int = 1,
-               nodes: list[str] | None = None, user: str | None = None,
-               controller_paths: Iterable[str | Path] = (), image_controller_path: str = "") -> dict:
+def stack_spec(
+    scenario: Scenario,
+    rd: RunDir,
+    *,
+    image: str | None = None,
+    zones: int = 1,
+    nodes: list[str] | None = None,
+    user: str | None = None,
+    controller_paths: Iterable[str | Path] = (),
+    image_controller_path: str = "",
+) -> dict:
     """The stack file of one run, as a dict (what `write_stack` writes as YAML).
 
     `controller_paths`: folders bind-mounted read-only in the robots' tasks (so they must be
@@ -142,8 +150,16 @@ def stack_spec(scenario: Scenario, rd: RunDir, *, image: str | None = None, zone
         # the container's user alone may read it (Swarm's default is 0444, root's)
         return {"source": name, "target": target, "uid": uid, "gid": gid, "mode": 0o400}
 
-    def service(name: str, command: list[str], zone: int, *, tmpfs: Iterable[str] = ("/tmp",),
-                binds: Iterable[tuple[str, str, bool]] = (), secrets: Iterable[dict] = (), **extra) -> dict:
+    def service(
+        name: str,
+        command: list[str],
+        zone: int,
+        *,
+        tmpfs: Iterable[str] = ("/tmp",),
+        binds: Iterable[tuple[str, str, bool]] = (),
+        secrets: Iterable[dict] = (),
+        **extra,
+    ) -> dict:
         svc = {
             "image": image,
             "command": command,
@@ -175,31 +191,60 @@ def stack_spec(scenario: Scenario, rd: RunDir, *, image: str | None = None, zone
 
     def client(name: str, argv: list[str], user_name: str, zone: int, *, folder: bool) -> dict:
         connect = f"tcp/{router_name(zone)}:{ROUTER_PORT}"
-        cmd = argv + ["--scenario", scn, "--run", run, "--connect", connect,
-                      "--secret", f"/run/secrets/{user_name}.json"] + (["--out", RUN_MOUNT] if folder else [])
+        cmd = (
+            argv
+            + ["--scenario", scn, "--run", run, "--connect", connect, "--secret", f"/run/secrets/{user_name}.json"]
+            + (["--out", RUN_MOUNT] if folder else [])
+        )
         if not folder:
             return service(name, cmd, zone, secrets=[secret(user_name, f"{user_name}.json")])
         # the run folder, but for the credentials of the others: /dev/null over each private
         # file, a tmpfs over each private folder (the process's own secret is Swarm's, in /run/secrets)
         return service(
-            name, cmd, zone, secrets=[secret(user_name, f"{user_name}.json")],
+            name,
+            cmd,
+            zone,
+            secrets=[secret(user_name, f"{user_name}.json")],
             tmpfs=["/tmp", *(f"{RUN_MOUNT}/{d}" for d in private_dirs)],
             binds=[(run_dir, RUN_MOUNT, False), *(("/dev/null", f"{RUN_MOUNT}/{f}", True) for f in private_files)],
         )
 
     services: dict[str, dict] = {}
     for z in range(zones):
-        cmd = ["router", "--scenario", scn, "--run", run, "--credentials", f"{ROUTER_STATE}/credentials.json",
-               "--listen", f"tcp/0.0.0.0:{ROUTER_PORT}", "--index", str(z)]
+        cmd = [
+            "router",
+            "--scenario",
+            scn,
+            "--run",
+            run,
+            "--credentials",
+            f"{ROUTER_STATE}/credentials.json",
+            "--listen",
+            f"tcp/0.0.0.0:{ROUTER_PORT}",
+            "--index",
+            str(z),
+        ]
         for other in range(z):  # the mesh as in compose: zone z reaches zone 0 in one hop
             cmd += ["--connect", f"tcp/{router_name(other)}:{ROUTER_PORT}"]
-        svc = service(router_name(z), cmd, z, tmpfs=["/tmp", ROUTER_STATE],
-                      secrets=[secret("credentials", f"{ROUTER_STATE}/credentials.json")],
-                      labels={"swarmbed.zone": str(z)})
+        svc = service(
+            router_name(z),
+            cmd,
+            z,
+            tmpfs=["/tmp", ROUTER_STATE],
+            secrets=[secret("credentials", f"{ROUTER_STATE}/credentials.json")],
+            labels={"swarmbed.zone": str(z)},
+        )
         svc["healthcheck"] = {
-            "test": ["CMD", "python3", "-c", f"import socket; socket.create_connection(('127.0.0.1', {ROUTER_PORT}), 1)"],
+            "test": [
+                "CMD",
+                "python3",
+                "-c",
+                f"import socket; socket.create_connection(('127.0.0.1', {ROUTER_PORT}), 1)",
+            ],
             # a Python start-up takes seconds on a loaded host: 2 s timed out here
-            "interval": "1s", "timeout": "10s", "retries": 60,
+            "interval": "1s",
+            "timeout": "10s",
+            "retries": 60,
         }
         services[router_name(z)] = svc
     services["recorder"] = client("recorder", ["record"], "recorder", 0, folder=True)
@@ -210,29 +255,48 @@ def stack_spec(scenario: Scenario, rd: RunDir, *, image: str | None = None, zone
             svc["labels"].update({"swarmbed.robot": str(k), "swarmbed.zone": str(z)})
             svc["stop_grace_period"] = f"{ROBOT_STOP_S}s"
             if mounted:
-                svc["volumes"] += [{"type": "bind", "source": str(h), "target": t, "read_only": True}
-                                   for h, t in mounted]
-                svc["environment"][CONTROLLER_PATH_ENV] = controller_path((t for _h, t in mounted),
-                                                                          image_controller_path)
+                svc["volumes"] += [
+                    {"type": "bind", "source": str(h), "target": t, "read_only": True} for h, t in mounted
+                ]
+                svc["environment"][CONTROLLER_PATH_ENV] = controller_path(
+                    (t for _h, t in mounted), image_controller_path
+                )
             services[f"robot-{k}"] = svc
     services["world"] = client("world", ["world"], "world", 0, folder=True)
     users = ["world", "radio", "recorder"] + [f"robot-{k}" for k in scenario.robot_ids]
     return {
         "version": STACK_VERSION,
-        "x-swarmbed": {"run": run, "run_dir": run_dir, "stack": stack_name(run), "scenario": scenario.name,
-                       "zones": zones, "nodes": nodes, "image": image, "version": version()},
+        "x-swarmbed": {
+            "run": run,
+            "run_dir": run_dir,
+            "stack": stack_name(run),
+            "scenario": scenario.name,
+            "zones": zones,
+            "nodes": nodes,
+            "image": image,
+            "version": version(),
+        },
         "services": services,
         # internal: no way out of the overlay; attachable: the launcher's relay joins it
         "networks": {"swarm": {"driver": "overlay", "attachable": True, "internal": True, "labels": labels}},
-        "secrets": {"credentials": {"file": str(rd.credentials.resolve()), "labels": labels},
-                    **{u: {"file": str(rd.secret(u).resolve()), "labels": labels} for u in users}},
+        "secrets": {
+            "credentials": {"file": str(rd.credentials.resolve()), "labels": labels},
+            **{u: {"file": str(rd.secret(u).resolve()), "labels": labels} for u in users},
+        },
         "configs": {"scenario": {"file": str(rd.scenario.resolve()), "labels": labels}},
     }
 
 
-def write_stack(scenario: Scenario, out_dir: str | Path, *, run_name: str | None = None, image: str | None = None,
-                zones: int = 1, nodes: list[str] | None = None,
-                controller_paths: Iterable[str | Path] = ()) -> tuple[RunDir, Path]:
+def write_stack(
+    scenario: Scenario,
+    out_dir: str | Path,
+    *,
+    run_name: str | None = None,
+    image: str | None = None,
+    zones: int = 1,
+    nodes: list[str] | None = None,
+    controller_paths: Iterable[str | Path] = (),
+) -> tuple[RunDir, Path]:
     """Prepare the run folder OUT and write OUT/stack.yaml."""
     nodes = _nodes(nodes, zones)  # before the run folder is written
     zones_of(scenario.robot_ids, zones)
@@ -241,14 +305,23 @@ def write_stack(scenario: Scenario, out_dir: str | Path, *, run_name: str | None
     image = image or image_tag()
     rd = rundir.prepare(scenario, out_dir, run_name)
     baked = image_env(image, CONTROLLER_PATH_ENV) if controller_paths else ""
-    spec = stack_spec(scenario, rd, image=image, zones=zones, nodes=nodes,
-                      controller_paths=controller_paths, image_controller_path=baked)
+    spec = stack_spec(
+        scenario,
+        rd,
+        image=image,
+        zones=zones,
+        nodes=nodes,
+        controller_paths=controller_paths,
+        image_controller_path=baked,
+    )
     path = rd.path / "stack.yaml"
     name = stack_name(rd.run)
-    header = (f"# swarmbed {version()}: run {rd.run} of scenario {scenario.name!r}, "
-              f"{len(scenario.robot_ids)} robots in {zones} zone(s).\n"
-              f"# docker stack deploy --resolve-image never -c {path} {name}   (then: docker stack rm {name})\n"
-              f"# or, carried to its end and cleaned up: swarmbed deploy stack --up {path}\n")
+    header = (
+        f"# swarmbed {version()}: run {rd.run} of scenario {scenario.name!r}, "
+        f"{len(scenario.robot_ids)} robots in {zones} zone(s).\n"
+        f"# docker stack deploy --resolve-image never -c {path} {name}   (then: docker stack rm {name})\n"
+        f"# or, carried to its end and cleaned up: swarmbed deploy stack --up {path}\n"
+    )
     path.write_text(header + files.dump_yaml([spec]))
     rundir.update_meta(rd, backend="swarm", stack_file=str(path.resolve()), stack=name)
     return rd, path
@@ -263,8 +336,11 @@ def _docker(*argv: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
 
 def swarm_state() -> tuple[str, bool]:
     """(LocalNodeState: inactive / active / pending / error / locked, whether this node is a manager)."""
-    out = run_host(["docker", "info", "--format", "{{.Swarm.LocalNodeState}} {{.Swarm.ControlAvailable}}"],
-               what="docker info", fix="is the Docker engine running? (docker info)")
+    out = run_host(
+        ["docker", "info", "--format", "{{.Swarm.LocalNodeState}} {{.Swarm.ControlAvailable}}"],
+        what="docker info",
+        fix="is the Docker engine running? (docker info)",
+    )
     state, manager = (out.stdout.split() + ["", ""])[:2]
     return state, manager == "true"
 
@@ -294,14 +370,19 @@ def swarm_for_run() -> Iterator[bool]:
     if state == "active" and not manager:
         raise DeployError("this node is a swarm worker: deploy from a manager (docker node ls there)")
     if state not in ("active", "inactive"):
-        raise DeployError(f"the swarm of this node is {state!r}: fix it first (docker info; docker swarm leave --force)")
+        raise DeployError(
+            f"the swarm of this node is {state!r}: fix it first (docker info; docker swarm leave --force)"
+        )
     if state == "active":
         yield False
         return
     had_gwbridge = bool(_networks_named("docker_gwbridge"))
     addr = f"127.0.0.1:{_free_port()}"
-    run_host(["docker", "swarm", "init", "--advertise-addr", addr, "--listen-addr", addr],
-         what="docker swarm init", fix="docker info must answer; `docker swarm leave --force` undoes a half-made one")
+    run_host(
+        ["docker", "swarm", "init", "--advertise-addr", addr, "--listen-addr", addr],
+        what="docker swarm init",
+        fix="docker info must answer; `docker swarm leave --force` undoes a half-made one",
+    )
     say(f"made a one-node swarm on {addr} for this run (left again at its end)")
     try:
         yield True
@@ -344,11 +425,19 @@ def tasks(stack: str) -> list[Task]:
         status = t.get("Status", {}) or {}
         cs = status.get("ContainerStatus", {}) or {}
         state = status.get("State", "")
-        found.append(Task(
-            id=t["ID"], service=names.get(t.get("ServiceID", ""), "?"), state=state, desired=t.get("DesiredState", ""),
-            error=status.get("Err", ""), exit_code=cs.get("ExitCode") if state in TERMINAL and "ExitCode" in cs else None,
-            container=cs.get("ContainerID", ""), node=t.get("NodeID", ""), created=t.get("CreatedAt", ""),
-        ))
+        found.append(
+            Task(
+                id=t["ID"],
+                service=names.get(t.get("ServiceID", ""), "?"),
+                state=state,
+                desired=t.get("DesiredState", ""),
+                error=status.get("Err", ""),
+                exit_code=cs.get("ExitCode") if state in TERMINAL and "ExitCode" in cs else None,
+                container=cs.get("ContainerID", ""),
+                node=t.get("NodeID", ""),
+                created=t.get("CreatedAt", ""),
+            )
+        )
     return sorted(found, key=lambda t: t.created)
 
 
@@ -360,8 +449,10 @@ def _service_names(stack: str, fresh: bool = False) -> dict[str, str]:
     if fresh or stack not in _SERVICE_NAMES:
         ids = _docker("service", "ls", "-q", "--filter", f"label=com.docker.stack.namespace={stack}").stdout.split()
         out = _docker("service", "inspect", "--format", "{{.ID}} {{.Spec.Name}}", *ids) if ids else None
-        _SERVICE_NAMES[stack] = {sid: name.removeprefix(stack + "_")
-                                 for sid, name in (ln.split() for ln in (out.stdout if out else "").splitlines() if ln.strip())}
+        _SERVICE_NAMES[stack] = {
+            sid: name.removeprefix(stack + "_")
+            for sid, name in (ln.split() for ln in (out.stdout if out else "").splitlines() if ln.strip())
+        }
     return _SERVICE_NAMES[stack]
 
 
@@ -370,8 +461,9 @@ def latest(ts: list[Task]) -> dict[str, Task]:
     return {t.service: t for t in ts}
 
 
-def wait_tasks(stack: str, services: Iterable[str], states: tuple[str, ...], timeout_s: float,
-               what: str) -> dict[str, Task]:
+def wait_tasks(
+    stack: str, services: Iterable[str], states: tuple[str, ...], timeout_s: float, what: str
+) -> dict[str, Task]:
     """Until the newest task of each service is in one of `states`; a task that ended
     otherwise (rejected: no such image, a missing bind) is an error that says why."""
     want = set(services)
@@ -381,27 +473,41 @@ def wait_tasks(stack: str, services: Iterable[str], states: tuple[str, ...], tim
         failed = {s: t for s, t in now.items() if s in want and t.state in TERMINAL and t.state not in states}
         if failed:
             s, t = sorted(failed.items())[0]
-            raise DeployError(f"{what}: the task of {s} is {t.state}: {t.error or 'exit ' + str(t.exit_code)} "
-                              f"(docker service ps --no-trunc {stack}_{s})")
+            raise DeployError(
+                f"{what}: the task of {s} is {t.state}: {t.error or 'exit ' + str(t.exit_code)} "
+                f"(docker service ps --no-trunc {stack}_{s})"
+            )
         if all(s in now and now[s].state in states for s in want):
             return now
         if time.monotonic() > deadline:
             late = sorted(s for s in want if s not in now or now[s].state not in states)
-            raise DeployError(f"{what}: not {'/'.join(states)} after {timeout_s:.0f} s: {', '.join(late[:8])} "
-                              f"(docker stack ps --no-trunc {stack})")
+            raise DeployError(
+                f"{what}: not {'/'.join(states)} after {timeout_s:.0f} s: {', '.join(late[:8])} "
+                f"(docker stack ps --no-trunc {stack})"
+            )
         time.sleep(0.3)  # the shell polling the engine, not a test waiting on an event
 
 
 def scale(stack: str, replicas: dict[str, int]) -> None:
-    run_host(["docker", "service", "scale", "--detach",
-          *(f"{stack}_{s}={n}" for s, n in replicas.items())], what="docker service scale")
+    run_host(
+        ["docker", "service", "scale", "--detach", *(f"{stack}_{s}={n}" for s, n in replicas.items())],
+        what="docker service scale",
+    )
 
 
 # -- faults on the stack's tasks -----------------------------------------------------------
 
 
 def _robot_containers(run: str, robot_id: int, *statuses: str) -> list[str]:
-    argv = ["ps", "-q", "--no-trunc", "--filter", f"label=swarmbed.run={run}", "--filter", f"label=swarmbed.robot={robot_id}"]
+    argv = [
+        "ps",
+        "-q",
+        "--no-trunc",
+        "--filter",
+        f"label=swarmbed.run={run}",
+        "--filter",
+        f"label=swarmbed.robot={robot_id}",
+    ]
     for s in statuses:
         argv += ["--filter", f"status={s}"]
     return _docker(*argv).stdout.split()
@@ -434,8 +540,10 @@ def pause_task(run: str, robot_id: int) -> str:
     here = _robot_containers(run, robot_id, "running")
     if not here:
         where = "runs on another node" if _elsewhere(run, robot_id) else "is not running"
-        raise DeployError(f"robot {robot_id}'s task {where}: `docker pause` acts on this node's containers only "
-                          "(kill and restart work on any node)")
+        raise DeployError(
+            f"robot {robot_id}'s task {where}: `docker pause` acts on this node's containers only "
+            "(kill and restart work on any node)"
+        )
     run_host(["docker", "pause", here[0]], what=f"docker pause robot {robot_id}")
     return here[0]
 
@@ -457,7 +565,9 @@ def respawn_task(run: str, robot_id: int) -> str:
     if out.stdout.strip() == "0":  # killed on another node by scaling down
         run_host(["docker", "service", "scale", "--detach", f"{svc}=1"], what=f"scale robot {robot_id} to 1")
     else:  # its one task failed (restart condition none): --force replaces it
-        run_host(["docker", "service", "update", "--force", "--detach", svc], what=f"docker service update robot {robot_id}")
+        run_host(
+            ["docker", "service", "update", "--force", "--detach", svc], what=f"docker service update robot {robot_id}"
+        )
     return svc
 
 
@@ -473,8 +583,13 @@ def restart_task(run: str, robot_id: int) -> str:
 def swarm_fault(run: str, kind: str, robots: Iterable[int]) -> list[str]:
     """A process fault on a stack's robots: `containers.docker_fault`'s contract, for
     `faults.ContainerFaults` (the one runner of container faults)."""
-    act = {"kill": kill_task, "freeze": pause_task, "thaw": unpause_task, "restart": restart_task,
-           "respawn": respawn_task}
+    act = {
+        "kill": kill_task,
+        "freeze": pause_task,
+        "thaw": unpause_task,
+        "restart": restart_task,
+        "respawn": respawn_task,
+    }
     if kind not in act:
         raise DeployError(f"fault {kind!r} is not a task fault (choose from {', '.join(act)})")
     return [act[kind](run, k) for k in robots]
@@ -529,14 +644,43 @@ def start_relay(run: str, image: str, user: str | None = None, timeout_s: float 
     resolves)."""
     stack = stack_name(run)
     edge = f"{stack}-edge"
-    run_host(["docker", "network", "create", "--driver", "bridge", "--label", f"swarmbed.run={run}", edge],
-         what="docker network create (the relay's)")
+    run_host(
+        ["docker", "network", "create", "--driver", "bridge", "--label", f"swarmbed.run={run}", edge],
+        what="docker network create (the relay's)",
+    )
     user = user or f"{os.getuid()}:{os.getgid()}"
-    cid = run_host(["docker", "create", "--label", f"swarmbed.run={run}", "--label", "swarmbed.service=relay",
-                "--name", f"{stack}-relay", "--network", edge, "-p", f"127.0.0.1::{ROUTER_PORT}",
-                "--user", user, "--read-only", "--cap-drop", "ALL", "--security-opt", "no-new-privileges:true",
-                "--init", "--entrypoint", "python3", image, "-c", RELAY_PY, f"router:{ROUTER_PORT}", str(ROUTER_PORT)],
-               what="docker create (the relay)").stdout.strip()
+    cid = run_host(
+        [
+            "docker",
+            "create",
+            "--label",
+            f"swarmbed.run={run}",
+            "--label",
+            "swarmbed.service=relay",
+            "--name",
+            f"{stack}-relay",
+            "--network",
+            edge,
+            "-p",
+            f"127.0.0.1::{ROUTER_PORT}",
+            "--user",
+            user,
+            "--read-only",
+            "--cap-drop",
+            "ALL",
+            "--security-opt",
+            "no-new-privileges:true",
+            "--init",
+            "--entrypoint",
+            "python3",
+            image,
+            "-c",
+            RELAY_PY,
+            f"router:{ROUTER_PORT}",
+            str(ROUTER_PORT),
+        ],
+        what="docker create (the relay)",
+    ).stdout.strip()
     run_host(["docker", "network", "connect", f"{stack}_swarm", cid], what="docker network connect (the relay)")
     run_host(["docker", "start", cid], what="docker start (the relay)")
     deadline = time.monotonic() + timeout_s
@@ -582,16 +726,19 @@ class _Alive:
         with self.cond:
             if not self.cond.wait_for(lambda: names <= self.alive, timeout_s):
                 missing = sorted(names - self.alive)
-                raise DeployError(f"{what} not up after {timeout_s:.0f} s: {', '.join(missing[:8])} "
-                                  "(their logs: docker service logs <stack>_<name>)")
+                raise DeployError(
+                    f"{what} not up after {timeout_s:.0f} s: {', '.join(missing[:8])} "
+                    "(their logs: docker service logs <stack>_<name>)"
+                )
 
     def close(self) -> None:
         with contextlib.suppress(Exception):
             self.session.close()
 
 
-def execute_stack(stack_file: str | Path, run_dir: str | Path | None = None, timeout_s: float = 600.0,
-                  start_timeout_s: float = 300.0) -> StackOutcome:
+def execute_stack(
+    stack_file: str | Path, run_dir: str | Path | None = None, timeout_s: float = 600.0, start_timeout_s: float = 300.0
+) -> StackOutcome:
     """Deploy a stack file written by `write_stack`, carry the run to its end, take it all down."""
     stack_file = Path(stack_file)
     spec = files.load_yaml(stack_file.read_text())
@@ -599,11 +746,15 @@ def execute_stack(stack_file: str | Path, run_dir: str | Path | None = None, tim
     if "run" not in meta:
         raise DeployError(f"{stack_file}: no x-swarmbed section; write it with `swarmbed deploy stack`")
     if meta["nodes"][0] != this_host():
-        raise DeployError(f"{stack_file}: the run folder is bound on {meta['nodes'][0]}, zone 0's host, and this is "
-                          f"{this_host()}: run `swarmbed deploy stack --up` there")
+        raise DeployError(
+            f"{stack_file}: the run folder is bound on {meta['nodes'][0]}, zone 0's host, and this is "
+            f"{this_host()}: run `swarmbed deploy stack --up` there"
+        )
     if image_id(meta["image"]) is None:
-        raise DeployError(f"no image {meta['image']} on this node: swarmbed deploy image (and on each other node: "
-                          f"docker save {meta['image']} | ssh NODE docker load)")
+        raise DeployError(
+            f"no image {meta['image']} on this node: swarmbed deploy image (and on each other node: "
+            f"docker save {meta['image']} | ssh NODE docker load)"
+        )
     rd = rundir.open_run(Path(run_dir or meta["run_dir"]))
     run, stack = meta["run"], meta["stack"]
     plan = fault_plan(load(rd.scenario))
@@ -620,11 +771,16 @@ def execute_stack(stack_file: str | Path, run_dir: str | Path | None = None, tim
             # (a client that finds a router still starting is refused, not kept waiting), the
             # recorder, the radio and the agents, the world last; all but the routers at 0 replicas now
             later = [s for s in spec["services"] if s not in routers]
-            override = files.dump_yaml([{"version": STACK_VERSION,
-                                      "services": {s: {"deploy": {"replicas": 0}} for s in later}}])
-            out = run_host(["docker", "stack", "deploy", "--resolve-image", "never", "-c", str(stack_file), "-c", "-", stack],
-                       what="docker stack deploy", input=override, timeout=300,
-                       fix="docker stack ps --no-trunc " + stack)
+            override = files.dump_yaml(
+                [{"version": STACK_VERSION, "services": {s: {"deploy": {"replicas": 0}} for s in later}}]
+            )
+            out = run_host(
+                ["docker", "stack", "deploy", "--resolve-image", "never", "-c", str(stack_file), "-c", "-", stack],
+                what="docker stack deploy",
+                input=override,
+                timeout=300,
+                fix="docker stack ps --no-trunc " + stack,
+            )
             # what the engine would not take from the file (`Ignoring unsupported options: ...`)
             ignored = [ln.strip() for ln in (out.stdout + out.stderr).splitlines() if "gnoring" in ln]
             for line in ignored:
@@ -643,8 +799,11 @@ def execute_stack(stack_file: str | Path, run_dir: str | Path | None = None, tim
             phases["recorder"] = time.monotonic() - t
             t = time.monotonic()
             scale(stack, {"radio": 1, **{s: 1 for s in robots}})
-            alive.wait({"radio", *(f"robot/{s.removeprefix('robot-')}" for s in robots)}, start_timeout_s,
-                       "the radio and the agents")
+            alive.wait(
+                {"radio", *(f"robot/{s.removeprefix('robot-')}" for s in robots)},
+                start_timeout_s,
+                "the radio and the agents",
+            )
             phases["agents"] = time.monotonic() - t  # N agents started: scaled up to every token seen
             driver = ContainerFaults(rd, plan, endpoint, act=swarm_fault)
             alive.close()
@@ -699,8 +858,13 @@ def _stop_in_order(run: str, stack: str, robots: list[str]) -> None:
     if away:
         scale(stack, {s: 0 for s in away})
     for kinds, grace_s in ((("robot", "radio"), ROBOT_STOP_S), (("recorder",), RECORDER_STOP_S)):
-        here = [c for kind in kinds for c in _docker("ps", "-q", "--filter", f"label=swarmbed.run={run}",
-                                                       "--filter", f"label=swarmbed.service={kind}").stdout.split()]
+        here = [
+            c
+            for kind in kinds
+            for c in _docker(
+                "ps", "-q", "--filter", f"label=swarmbed.run={run}", "--filter", f"label=swarmbed.service={kind}"
+            ).stdout.split()
+        ]
         if here:  # in parallel, each with its grace, then SIGKILL
             _docker("stop", "-t", str(grace_s), *here, timeout=grace_s + 120)
 
@@ -711,8 +875,12 @@ def save_logs(stack: str, logs_dir: Path) -> dict[str, int | None]:
     newest = {name: t for name, t in latest(tasks(stack)).items() if name != "?"}  # "?": a service gone meanwhile
     for name in newest:
         with open(logs_dir / f"{name}.log", "wb") as f:
-            subprocess.run(["docker", "service", "logs", "--raw", "--no-trunc", f"{stack}_{name}"],
-                           stdout=f, stderr=subprocess.STDOUT, timeout=120)
+            subprocess.run(
+                ["docker", "service", "logs", "--raw", "--no-trunc", f"{stack}_{name}"],
+                stdout=f,
+                stderr=subprocess.STDOUT,
+                timeout=120,
+            )
     return {name: t.exit_code for name, t in sorted(newest.items())}
 
 
@@ -723,9 +891,15 @@ def leftovers(run: str) -> dict[str, list[str]]:
     if swarm_state()[0] != "active":
         found = {}
     else:
-        found = {kind: _docker(kind, "ls", "-q", "--filter", ns).stdout.split() for kind in ("service", "secret", "config")}
-    found["network"] = sorted(set(_docker("network", "ls", "-q", "--filter", ns).stdout.split()
-                                  + _docker("network", "ls", "-q", "--filter", f"label=swarmbed.run={run}").stdout.split()))
+        found = {
+            kind: _docker(kind, "ls", "-q", "--filter", ns).stdout.split() for kind in ("service", "secret", "config")
+        }
+    found["network"] = sorted(
+        set(
+            _docker("network", "ls", "-q", "--filter", ns).stdout.split()
+            + _docker("network", "ls", "-q", "--filter", f"label=swarmbed.run={run}").stdout.split()
+        )
+    )
     found["container"] = _docker("ps", "-aq", "--filter", f"label=swarmbed.run={run}").stdout.split()
     return {k: v for k, v in found.items() if v}
 
@@ -755,9 +929,17 @@ def remove_stack(run: str, timeout_s: float = 120.0) -> dict[str, list[str]]:
     return left
 
 
-def run_scenario_swarm(scenario: Scenario, out_dir: str | Path, *, timeout_s: float | None = None, zones: int = 1,
-                       nodes: list[str] | None = None, image: str | None = None, build: bool = True,
-                       controller_paths: Iterable[str | Path] = ()) -> int:
+def run_scenario_swarm(
+    scenario: Scenario,
+    out_dir: str | Path,
+    *,
+    timeout_s: float | None = None,
+    zones: int = 1,
+    nodes: list[str] | None = None,
+    image: str | None = None,
+    build: bool = True,
+    controller_paths: Iterable[str | Path] = (),
+) -> int:
     """`swarmbed run --backend swarm` (and `deploy stack --up`): write the stack, run it, write summary.json.
 
     `controller_paths`: controller folders mounted in the robots' tasks (`--controller-path DIR`).
@@ -765,8 +947,9 @@ def run_scenario_swarm(scenario: Scenario, out_dir: str | Path, *, timeout_s: fl
     t0 = time.monotonic()
     if build:  # the tasks must run the code this host runs; warm, seconds
         image, _ = build_image(tag=image)
-    rd, stack_file = write_stack(scenario, out_dir, zones=zones, nodes=nodes, image=image,
-                                 controller_paths=controller_paths)
+    rd, stack_file = write_stack(
+        scenario, out_dir, zones=zones, nodes=nodes, image=image, controller_paths=controller_paths
+    )
     return finish(scenario, rd, stack_file, t0, timeout_s)
 
 
@@ -779,12 +962,18 @@ def finish(scenario: Scenario, rd: RunDir, stack_file: Path, t0: float, timeout_
             for k in f["robots"]:
                 restarts[f"robot-{k}"] = restarts.get(f"robot-{k}", 0) + 1
     summary = write_summary(
-        rd, scenario, wall_time_s=time.monotonic() - t0,
+        rd,
+        scenario,
+        wall_time_s=time.monotonic() - t0,
         failure=None if outcome.code == 0 else f"the world server's task exited {outcome.code}",
-        interrupted=False, faults=outcome.faults, exit_codes={**outcome.exit_codes, "world": outcome.code},
+        interrupted=False,
+        faults=outcome.faults,
+        exit_codes={**outcome.exit_codes, "world": outcome.code},
         restarts=restarts,
     )
     digest = str(summary.get("digest", ""))[:12]
-    print(f"{scenario.name}: {'success' if summary.get('success') else 'no success'}, digest {digest}; "
-          f"run folder {rd.path}")
+    print(
+        f"{scenario.name}: {'success' if summary.get('success') else 'no success'}, digest {digest}; "
+        f"run folder {rd.path}"
+    )
     return 0 if outcome.code == 0 else 1

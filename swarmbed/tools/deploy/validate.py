@@ -13,8 +13,9 @@ from swarmbed.tools.deploy.host import DeployError
 try:
     import jsonschema
 except ImportError:  # the error says the fix; `deploy compose` and `up` do not need it
-    raise DeployError("checking manifests against their schemas needs jsonschema: "
-                      "pip install 'swarmbed[deploy]'") from None
+    raise DeployError(
+        "checking manifests against their schemas needs jsonschema: pip install 'swarmbed[deploy]'"
+    ) from None
 
 K8S_SCHEMAS = ("schemas", "k8s-v1.31")
 
@@ -36,8 +37,10 @@ def validate_k8s(doc: dict) -> list[str]:
     kind = doc.get("kind")
     name = f"{str(kind).lower()}.json"
     if not files.data(*K8S_SCHEMAS, name).is_file():
-        return [f"kind {kind!r} has no vendored schema in swarmbed/tools/deploy/data/schemas/k8s-v1.31/ "
-                "(add it to data/schemas/vendor_k8s.py)"]
+        return [
+            f"kind {kind!r} has no vendored schema in swarmbed/tools/deploy/data/schemas/k8s-v1.31/ "
+            "(add it to data/schemas/vendor_k8s.py)"
+        ]
     return _errors(_validator(*K8S_SCHEMAS, name), doc)
 
 

@@ -37,7 +37,7 @@ def _refs(node, out: set[str]) -> None:
         ref = node.get("$ref")
         for prefix in (PREFIX, LOCAL):
             if isinstance(ref, str) and ref.startswith(prefix):
-                out.add(ref[len(prefix):])
+                out.add(ref[len(prefix) :])
         for v in node.values():
             _refs(v, out)
     elif isinstance(node, list):
@@ -49,7 +49,11 @@ def _localise(node):
     """Refs made local; prose descriptions dropped (they are three quarters of the bytes)."""
     if isinstance(node, dict):
         return {
-            k: (LOCAL + v[len(PREFIX):] if k == "$ref" and isinstance(v, str) and v.startswith(PREFIX) else _localise(v))
+            k: (
+                LOCAL + v[len(PREFIX) :]
+                if k == "$ref" and isinstance(v, str) and v.startswith(PREFIX)
+                else _localise(v)
+            )
             for k, v in node.items()
             if not (k == "description" and isinstance(v, str))
         }
