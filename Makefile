@@ -40,7 +40,7 @@ bench: $(STAMP)
 	$(BIN)/swarmbed bench --robots 10,50,100,200 --json runs/bench.json
 
 clean:
-	rm -rf $(VENV) runs build *.egg-info .mypy_cache
+	rm -rf $(VENV) runs build *.egg-info .mypy_cache .grimp_cache .import_linter_cache
 
 # The lock after a deliberate dependency bump: a fresh venv from pyproject's bounds, frozen.
 lock:

@@ -9,7 +9,7 @@ only its own sensor frames and the radio packets it may hear; a world server
 decides who hears what. They talk over Eclipse Zenoh through one router whose
 access-control list lets each robot see only its own topics.
 
-Three layers, each importing only those below it (`make check` enforces it with
+Four layers, each importing only those below it (`make check` enforces it with
 import-linter, contracts in pyproject.toml; docs/architecture.md, Layout):
 
   cli       the `swarmbed` command line: one verb per module, loaded when called

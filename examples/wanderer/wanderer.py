@@ -33,7 +33,7 @@ class Wanderer:
     def __init__(self, robot: Robot) -> None:
         self.id = robot.robot_id
         self.rng = np.random.default_rng(robot.seed)  # its own seed: runs are repeatable
-        self.last_alt_m: float | None = None
+        self.last_alt: tuple[float, float] | None = None  # (sim time s, altitude m) of the last frame
         self.turn_sign = 1.0 if self.rng.random() < 0.5 else -1.0
 
     def step(self, sense: wire.Sense, heard: Sequence[wire.RxPacket]) -> Command:
@@ -43,8 +43,11 @@ class Wanderer:
             return Command(mode="landed")
         # altitude: a PD on the altimeter around the hover thrust (1.0)
         alt = sense.altitude_m
-        climb = 0.0 if self.last_alt_m is None else (alt - self.last_alt_m) / 0.02
-        self.last_alt_m = alt
+        # the rate from the frames' own times: a realtime run may skip cycles
+        climb = 0.0
+        if self.last_alt is not None and sense.sim_time_s > self.last_alt[0]:
+            climb = (alt - self.last_alt[1]) / (sense.sim_time_s - self.last_alt[0])
+        self.last_alt = (sense.sim_time_s, alt)
         thrust = min(max(1.0 + KP_ALT * (CRUISE_M - alt) - KD_ALT * climb, 0.6), 1.4)
         cmd = Command(thrust_frac=thrust, flags=wire.CMD_MOTORS_ON)
         if alt < 0.5 * CRUISE_M:

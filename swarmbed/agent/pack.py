@@ -1,6 +1,6 @@
 """`swarmbed agent --ids 3,4,5`: several robots in one agent process (`pack` > 1).
 
-Each robot keeps what makes it a robot: its own `Brain` (its own state and random
+Each robot keeps what makes it a robot: its own controller (`Runner`: its own state and random
 stream), only its own frames (`robot/K/sense`, `radio/rx/K`), its own command, packets and
 telemetry keys, and its own liveliness token `alive/robot/K`. The process's Zenoh user
 (`pack-J`) is allowed exactly its robots' keys by the router's ACL. What the robots share
@@ -168,6 +168,7 @@ class PackProcess:
         self.cycle_started_s: float | None = None
         self.in_hand: dict[int, bytes] = {}
         self.generation = 0
+        self.lost_failed = False  # a robot whose controller had failed was killed (the exit code keeps it)
         self.robots: dict[int, PackedRobot] = {k: PackedRobot(self, k) for k in self.ids}
         self._thread = threading.Thread(target=self._control_loop, name="pack-control", daemon=True)
 
@@ -227,6 +228,8 @@ class PackProcess:
         r.brain.fail(f"step() hung: no answer after {CYCLE_BUDGET_S:g} s", sense.tick)
         r.send(sense.tick, r.brain.step(sense, []))
         r.last_tick = sense.tick
+        self.steps += 1
+        self.last_frame_s = now_s  # the world was not silent: this cycle was ours
         self._thread = threading.Thread(
             target=self._control_loop, args=(self.generation,), name=f"pack-control-{self.generation}", daemon=True
         )
@@ -236,7 +239,7 @@ class PackProcess:
     def controller_failed(self) -> bool:
         with self.cond:
             robots = list(self.robots.values())
-        return any(r.brain is not None and r.brain.failed is not None for r in robots)
+        return self.lost_failed or any(r.brain is not None and r.brain.failed is not None for r in robots)
 
     def _due(self) -> list[int]:
         """(lock held) robots with a frame in that are not frozen: what one wake-up steps."""
@@ -267,6 +270,7 @@ class PackProcess:
             else:
                 return
         if killed is not None:
+            self.lost_failed |= killed.brain is not None and killed.brain.failed is not None
             killed.close()
             log.warning("robot %d killed (its brain, subscriptions and token); the pack goes on", k)
         else:

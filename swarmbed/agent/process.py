@@ -200,6 +200,7 @@ class AgentProcess:
         send_decision(self.outbox, self.k, keys, sense.tick, d, self.view.params.telemetry_with_cmd)
         self.last_tick = sense.tick
         self.steps += 1
+        self.last_frame_s = now_s  # the world was not silent: this cycle was ours
         self._thread = threading.Thread(
             target=self._control_loop,
             args=(self.generation,),

@@ -7,18 +7,19 @@ in-process harness (swarmbed/tools/inprocess.py) step, the same in both:
      imported from sys.path, with the folders of `SWARMBED_CONTROLLER_PATH` in front;
   2. each cycle `step(sense, heard)` calls the controller's `step` and checks its `Command`
      (finite numbers, thrust and tilt within bounds, flags known, packets of at most
-     `MAX_PAYLOAD_BYTES` to a robot id or broadcast, telemetry of named numbers);
+     `MAX_PAYLOAD_BYTES` to a robot id or broadcast, telemetry of named numbers, and the
+     built-ins' telemetry fields, role, ref_beacon, waypoint_b and hops, of their types);
   3. a controller that raises, or returns garbage, has failed: the error is logged once with
      its cause, and from that cycle on the robot flies the fail-safe (`failsafe_command`:
      level out and sink to the floor, motors off once landed; a perched robot stays put),
-     its telemetry says `mode = "controller_error"` with the reason, its commands carry
+     its telemetry says `mode = "controller_error"` and the tick (the reason is in the log), its commands carry
      `wire.CMD_CONTROLLER_FAILED` (the world logs a "controller_failed" event), and `failed`
      is set, so the process ends with `CONTROLLER_FAILED_EXIT` at the end of the run. A controller is
      never called again once it failed (its state is suspect).
 
 A controller that hangs (a cycle longer than `CYCLE_BUDGET_S` of wall time) cannot be
-interrupted from inside its own thread: the process's watchdog (agent/process.py) calls
-`fail("hung ...")` and answers the frames from another thread. In-process there is no
+interrupted from inside its own thread: the shell's watch (agent/shell.py, once a second)
+calls `fail("hung ...")` and answers the frames from another thread. In-process there is no
 watchdog: a hung controller hangs the harness.
 """
 
@@ -53,6 +54,7 @@ FAILED_MODE = "controller_error"
 MAX_TILT_RAD = 1.0  # a command tilted more than this is garbage (the stabiliser's own limit is far less)
 MAX_THRUST_FRAC = 3.0
 MAX_TELEMETRY_FIELDS = 256
+MAX_PACKETS_PER_CYCLE = 64  # far above the radio's budget (10 a cycle): more is a runaway loop
 SINK_THRUST_FRAC = 0.95  # the firmware's link-loss sink (world/failsafe.py): ~0.6 m/s down, no crash
 _CMD_FLAGS = wire.CMD_MOTORS_ON | wire.CMD_RELEASE
 _MAX_ID = 65_000  # robot ids are 0..65000 (core/scenario.py)
@@ -93,15 +95,20 @@ def load(spec: str) -> ControllerFactory:
     module_name, sep, class_name = target.partition(":")
     if not sep or not module_name or not class_name.isidentifier():
         raise ControllerError(f"controller {spec!r}: expected 'package.module:ClassName' or one of {sorted(BUILTINS)}")
-    for folder in reversed(search_path()):
-        if folder not in sys.path:
-            sys.path.insert(0, folder)
+    for folder in reversed(search_path()):  # in front, even if already further down
+        while folder in sys.path:
+            sys.path.remove(folder)
+        sys.path.insert(0, folder)
     try:
         module = importlib.import_module(module_name)
     except ImportError as exc:
         raise ControllerError(
             f"controller {spec!r}: cannot import {module_name!r} ({exc}); is its folder on sys.path or in "
             f"{PATH_ENV} (swarmbed run --controller-path DIR)? {PATH_ENV}={os.environ.get(PATH_ENV, '')!r}"
+        ) from exc
+    except Exception as exc:  # a syntax error, or the module's own code raising as it is imported
+        raise ControllerError(
+            f"controller {spec!r}: importing {module_name!r} raised {type(exc).__name__}: {exc}"
         ) from exc
     cls = getattr(module, class_name, None)
     if cls is None or not callable(cls):
@@ -129,6 +136,10 @@ def check(cmd: object) -> Command:
         raise ControllerError(f"Command.flags = {cmd.flags!r}: expected wire.CMD_MOTORS_ON | wire.CMD_RELEASE bits")
     if not isinstance(cmd.tx, list):
         raise ControllerError(f"Command.tx = {type(cmd.tx).__name__}: expected a list of Outgoing")
+    if len(cmd.tx) > MAX_PACKETS_PER_CYCLE:
+        raise ControllerError(
+            f"Command.tx holds {len(cmd.tx)} packets: expected at most {MAX_PACKETS_PER_CYCLE} a cycle"
+        )
     for o in cmd.tx:
         if not isinstance(o, Outgoing):
             raise ControllerError(f"Command.tx holds a {type(o).__name__}: expected Outgoing packets")
@@ -150,7 +161,33 @@ def check(cmd: object) -> Command:
     for k, v in cmd.telemetry.items():
         if not isinstance(k, str) or isinstance(v, bool) or not isinstance(v, int | float):
             raise ControllerError(f"Command.telemetry[{k!r}] = {v!r}: expected str -> float")
+    _check_built_in_fields(cmd)
     return cmd
+
+
+def _check_built_in_fields(cmd: Command) -> None:
+    """The telemetry fields the built-ins fill and a user's controller may (role, ref_beacon,
+    waypoint_b, hops): of the types the log's Telemetry holds, or ControllerError."""
+    if cmd.role is not None and not isinstance(cmd.role, wire.Role):
+        raise ControllerError(f"Command.role = {cmd.role!r}: expected None or a wire.Role")
+    if isinstance(cmd.ref_beacon, bool) or not isinstance(cmd.ref_beacon, int):
+        raise ControllerError(f"Command.ref_beacon = {cmd.ref_beacon!r}: expected a robot id or -1")
+    wp = cmd.waypoint_b
+    if not isinstance(wp, list) or len(wp) > 3 or not all(_finite(v) for v in wp):
+        raise ControllerError(f"Command.waypoint_b = {wp!r}: expected a list of at most 3 finite numbers")
+    hops = cmd.hops
+    if (
+        not isinstance(hops, tuple)
+        or len(hops) != 3
+        or not all(isinstance(h, int) and not isinstance(h, bool) for h in hops)
+    ):
+        raise ControllerError(
+            f"Command.hops = {hops!r}: expected a tuple of 3 ints (forwards, reverse, event; -1 unknown)"
+        )
+
+
+def _finite(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def failsafe_command(sense: wire.Sense) -> Command:
@@ -215,17 +252,18 @@ class Runner:
             cmd.flags |= wire.CMD_CONTROLLER_FAILED  # the world logs the failure as an event of the run
             cmd.mode = FAILED_MODE
             cmd.telemetry = {"controller_error": 1.0, "failed_tick": float(self.failed_tick)}
-        telemetry = None
-        if self.every > 0 and sense.tick % self.every == 0:
-            role = self.role if cmd.role is None else cmd.role
-            telemetry = wire.Telemetry(
-                self.robot.robot_id,
-                sense.tick,
-                int(role),
-                cmd.mode,
-                cmd.ref_beacon,
-                cmd.waypoint_b,
-                *cmd.hops,
-                cmd.telemetry if self.trusted else {k: float(v) for k, v in cmd.telemetry.items()},
-            )
+        telemetry = self._telemetry(sense, cmd) if self.every > 0 and sense.tick % self.every == 0 else None
         return Decision(cmd.pitch_rad, cmd.roll_rad, cmd.yaw_rad, cmd.thrust_frac, cmd.flags, cmd.tx, telemetry)
+
+    def _telemetry(self, sense: wire.Sense, cmd: Command) -> wire.Telemetry:
+        role = self.role if cmd.role is None else cmd.role
+        return wire.Telemetry(
+            self.robot.robot_id,
+            sense.tick,
+            int(role),
+            cmd.mode,
+            cmd.ref_beacon,
+            [float(v) for v in cmd.waypoint_b] if not self.trusted else cmd.waypoint_b,
+            *cmd.hops,
+            cmd.telemetry if self.trusted else {k: float(v) for k, v in cmd.telemetry.items()},
+        )

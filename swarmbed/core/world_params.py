@@ -4,7 +4,7 @@ Pure data with defaults and units in the names; a scenario's `[world]` table ove
 any of them. Where the paper gives no number the default says where it came from:
 "ARGoS" is the eye-bot model of the ARGoS simulator, "paper" is Stirling
 et al. 2012, "chosen" is a plausible value of ours, tuned so that the paper's
-controllers (agent/params.py) fly the Sect. IV corridor at ≈ 0.7 m/s.
+controllers (swarmbed/core/agent_params.py) fly the Sect. IV corridor at ≈ 0.7 m/s.
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ The process faults (kill, freeze, thaw, restart), scheduled and live, are carrie
 one `FaultRunner` whatever the robots run in: it schedules them, keeps each robot's state
 (alive, frozen, dead), undoes them after their wall-clock duration and logs every step;
 what a step does to a robot is its `RobotBackend`'s — local processes
-(`launcher.ProcessRobots`) or containers (`deploy.ContainerRobots`, and a stack's tasks
+(`launcher.ProcessRobots`) or containers (`deploy.faults.ContainerRobots`, and a stack's tasks
 through it).
 """
 

@@ -42,7 +42,7 @@ from pathlib import Path
 
 from swarmbed.core import bus, credentials, faults, shutdown, wire
 from swarmbed.core.agent_params import RoleControllers, check_controller
-from swarmbed.core.scenario import Scenario, load
+from swarmbed.core.scenario import Scenario, controller_of, load
 from swarmbed.core.schema import ConfigError
 from swarmbed.tools import cli_types, rundir
 from swarmbed.tools.faults import SCHEDULED_KINDS, FaultRunner
@@ -822,9 +822,34 @@ def plan_runs(args) -> tuple[Path, list[tuple[Path, Scenario]]]:
                     check_swarm_size(len(sc.robots) + sc.swarm.explorers, getattr(args, "max_robots", None))
                 check_generated_placement(sc)
                 runs.append((path, sc))
-    if getattr(args, "backend", "local") == "local" and getattr(args, "listen", None):
-        check_listen(args.listen)
+    if getattr(args, "backend", "local") == "local":
+        if getattr(args, "listen", None):
+            check_listen(args.listen)
+        check_controllers(runs, controller_path(getattr(args, "controller_path", [])))
     return out, runs
+
+
+def check_controllers(runs: list[tuple[Path, Scenario]], search: str) -> None:
+    """Every controller the runs name imports here, as their agents will import it (with
+    `search` as SWARMBED_CONTROLLER_PATH): a misspelt name or a module that does not import
+    is one line and exit 2 before any process starts, not robots that never come up.
+    (Local runs only: a container's controllers may be baked into its image.)"""
+    from swarmbed.agent.runner import PATH_ENV, ControllerError, load
+
+    specs = sorted({controller_of(sc, r) for _, sc in runs for r in sc.all_robots})
+    before = os.environ.get(PATH_ENV)
+    os.environ[PATH_ENV] = search
+    try:
+        for spec in specs:
+            try:
+                load(spec)
+            except ControllerError as exc:
+                raise ConfigError(str(exc)) from None
+    finally:
+        if before is None:
+            del os.environ[PATH_ENV]
+        else:
+            os.environ[PATH_ENV] = before
 
 
 def clear_earlier_runs(out: Path, planned: list[Path]) -> None:

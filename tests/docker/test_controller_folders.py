@@ -55,6 +55,8 @@ def test_an_image_built_with_a_controller_folder_imports_it(image, tmp_path):
         )
         assert out.returncode == 0, out.stderr[-2000:]
         assert out.stdout.split() == [f"tiny-{os.getpid()}", "/opt/swarmbed/controllers/my_controllers/tiny.py"]
+        # the image names its folders, so a run's warm rebuild (`swarmbed run --backend docker`) keeps them
+        assert deploy_image.baked_dirs(built) == [ctl.resolve()]
         # and the image without --with has no such thing
         plain = subprocess.run(
             ["docker", "run", "--rm", "--entrypoint", "python3", image, "-c", PROBE],

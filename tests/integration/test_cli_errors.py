@@ -182,3 +182,20 @@ def test_run_of_a_scenario_with_a_bad_name_or_placement_exits_2(tmp_path, old, n
     res = swarmbed("run", scn, "--quiet", cwd=tmp_path)
     assert_usage_error(res, "run", *words)
     assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (("--controller", "swam"), ("controller 'swam'", "'paper', 'swarm'")),
+        (("--controller", "nowhere_ctl:X"), ("cannot import 'nowhere_ctl'", "--controller-path")),
+        (("--controller", "relay:Nope", "--controller-path", "examples/relay"), ("has no class 'Nope'",)),
+    ],
+)
+def test_run_with_a_controller_that_cannot_be_loaded_stops_before_any_process(tmp_path, args, words):
+    """Checked as the agents will load it, before a folder or a process exists: not robots
+    that never come up and a launcher waiting for them."""
+    out = tmp_path / "run"
+    res = swarmbed("run", "minimal", "--out", out, *args)
+    assert_usage_error(res, "run", *words)
+    assert not out.exists()

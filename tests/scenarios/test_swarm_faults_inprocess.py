@@ -5,7 +5,7 @@ one process, in the data flow of a lockstep run, and applies the scenario's `kil
 at their tick as the world server does: the robot is out of the world (DEAD: its brain is
 no longer stepped, its radio is silent, its IR dark; a perched one still hangs there, a
 flying one falls). Coverage, holes and refills are judged as `summary.json` judges them
-(swarmbed/summary.py): a killed beacon no longer counts, a hole is a robot lost while
+(swarmbed/tools/summary.py): a killed beacon no longer counts, a hole is a robot lost while
 perched, refilled by the first robot to perch within half the beacon spacing of it.
 
 The numbers each test prints (coverage before and after the kills, when it reached 90 %,

@@ -145,6 +145,14 @@ def test_a_malformed_choice_is_a_config_error():
         (Command(tx=[Outgoing(7, BROADCAST, b"x")]), "medium"),
         (Command(tx=[b"raw"]), "Outgoing packets"),
         (Command(telemetry={"a": "text"}), "telemetry"),
+        (Command(tx=[Outgoing(wire.Medium.RADIO, BROADCAST, b"x")] * 65), "65 packets"),
+        # the built-ins' telemetry fields, which a user's controller may fill too
+        (Command(hops=(1, 2)), "hops"),
+        (Command(hops=(1, 2, "3")), "hops"),
+        (Command(waypoint_b=[0.0, math.nan]), "waypoint_b"),
+        (Command(waypoint_b=(1.0, 2.0)), "waypoint_b"),
+        (Command(ref_beacon=1.5), "ref_beacon"),
+        (Command(role=2), "role"),
     ],
 )
 def test_garbage_is_refused_with_what_is_wrong(bad, why):
@@ -188,6 +196,33 @@ def test_garbage_is_never_sent_the_fail_safe_answers_that_very_cycle(user_module
     assert "pitch_rad = nan" in r.failed and r.failed_tick == 7
     assert (d.pitch_rad, d.tx, d.thrust_frac) == (0.0, [], runner.SINK_THRUST_FRAC)
     assert d.flags == wire.CMD_MOTORS_ON | wire.CMD_CONTROLLER_FAILED
+
+
+def test_a_bad_telemetry_field_fails_the_controller_not_the_process(user_module):
+    (user_module / "bad_hops.py").write_text(
+        "from swarmbed.agent.controller import Command\n"
+        "class BadHops:\n"
+        "    def __init__(self, robot): pass\n"
+        "    def step(self, sense, heard): return Command(thrust_frac=1.0, hops=(1, 2))\n"
+    )
+    r = runner.Runner(view("bad_hops:BadHops"))
+    d = r.step(sense(tick=4), [])  # the telemetry cycle: a tuple of 2 would not fit the log's record
+    assert "hops" in r.failed and d.telemetry.mode == runner.FAILED_MODE
+    assert d.flags & wire.CMD_CONTROLLER_FAILED
+
+
+def test_a_module_that_raises_as_it_is_imported_is_a_controller_error(user_module):
+    (user_module / "broken_ctl.py").write_text("raise RuntimeError('half-written')\n")
+    with pytest.raises(runner.ControllerError, match="importing 'broken_ctl' raised RuntimeError: half-written"):
+        runner.load("broken_ctl:X")
+
+
+def test_the_path_folders_go_in_front_even_if_already_on_sys_path(user_module, monkeypatch):
+    import sys
+
+    monkeypatch.setattr(sys, "path", [*sys.path, str(user_module)])  # already there, but last
+    runner.load("my_ctl:Hover")
+    assert sys.path[0] == str(user_module) and sys.path.count(str(user_module)) == 1
 
 
 def test_a_controller_that_fails_to_build_flies_the_fail_safe(user_module):

@@ -218,6 +218,20 @@ def _manifests(args) -> int:
     return 0
 
 
+# what `deploy stack SCENARIO` writes into the stack file, so `--up FILE` cannot change it
+_STACK_FILE_FIXES = {
+    "--robots": "robots",
+    "--seed": "seed",
+    "--clock": "clock",
+    "--duration": "duration",
+    "--zones": "zones",
+    "--image": "image",
+    "--run-name": "run_name",
+    "--nodes": "nodes",
+    "--controller-path": "controller_path",
+}
+
+
 def _stack(args) -> int:
     from swarmbed.tools.deploy import stack
 
@@ -225,6 +239,16 @@ def _stack(args) -> int:
     if args.scenario and args.scenario.endswith((".yaml", ".yml")) and Path(args.scenario).is_file():
         if not args.up:
             raise DeployError(f"{args.scenario} is a stack file: add --up to run it")
+        given = [
+            flag
+            for flag, v in _STACK_FILE_FIXES.items()
+            if getattr(args, v) != {"zones": 1, "controller_path": []}.get(v)
+        ]
+        if given:
+            raise DeployError(
+                f"{args.scenario} is a stack file, written with its scenario, zones, image and folders: "
+                f"{', '.join(given)} would be ignored (write a new one: swarmbed deploy stack SCENARIO ...)"
+            )
         spec = files.load_yaml(Path(args.scenario).read_text())
         rd = rundir.open_run(spec["x-swarmbed"]["run_dir"])
         return stack.finish(load(rd.scenario), rd, Path(args.scenario), t0, args.timeout)

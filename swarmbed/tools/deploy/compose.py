@@ -26,7 +26,7 @@ from swarmbed.tools.deploy import files
 from swarmbed.tools.deploy.containers import containers, fault_plan
 from swarmbed.tools.deploy.faults import ContainerFaults
 from swarmbed.tools.deploy.host import DeployError, image_env, image_tag, run_host, say, version
-from swarmbed.tools.deploy.image import build_image
+from swarmbed.tools.deploy.image import baked_dirs, build_image
 from swarmbed.tools.deploy.layout import (
     CONTROLLER_PATH_ENV,
     MOUNTED_CONTROLLERS,
@@ -405,7 +405,7 @@ def run_scenario_docker(
     t0 = time.monotonic()
     # the containers must run the code this host runs (the scenario was resolved by it):
     # a warm build is seconds when nothing changed, and only the project layer otherwise
-    build_image()
+    build_image(with_dirs=baked_dirs())  # an image made --with DIR keeps DIR
     rd, compose_file = write_compose(scenario, out_dir, zones=zones, controller_paths=controller_paths)
     # generous: lockstep runs faster than real time when it can, slower when N is large
     timeout_s = timeout_s or 120.0 + 10.0 * scenario.duration_s

@@ -310,6 +310,9 @@ SOURCE_IGNORE = shutil.ignore_patterns(
     ".pytest_cache",
     ".ruff_cache",
     ".hypothesis",
+    ".mypy_cache",
+    ".grimp_cache",
+    ".import_linter_cache",
     "*.rrd",
 )
 
@@ -463,6 +466,35 @@ def _link_or_copy(src: Path, dst: Path) -> None:
         shutil.copy2(src, dst)
 
 
+WITH_LABEL = "swarmbed.with"  # the image's --with folders, so a run's rebuild keeps them
+
+
+def baked_dirs(tag: str | None = None) -> list[Path]:
+    """The controller folders the image `tag` was built `--with` (its label), those still on
+    this host: `swarmbed run --backend docker|swarm` rebuilds the image with them, so that an
+    image made with `deploy image --with DIR` keeps DIR through the runs' warm rebuilds."""
+    out = subprocess.run(
+        [
+            "docker",
+            "image",
+            "inspect",
+            "--format",
+            '{{ index .Config.Labels "' + WITH_LABEL + '" }}',
+            tag or image_tag(),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    if out.returncode != 0:
+        return []
+    dirs = [Path(d) for d in out.stdout.strip().split(os.pathsep) if d and d != "<no value>"]
+    gone = [d for d in dirs if not d.is_dir()]
+    if gone:
+        say(f"the image was built --with {', '.join(map(str, gone))}, no longer on this host: rebuilt without it")
+    return [d for d in dirs if d.is_dir()]
+
+
 def build_image(
     *,
     tag: str | None = None,
@@ -503,6 +535,8 @@ def build_image(
                 f"BASE_IMAGE={base_image}",
                 "--label",
                 f"org.opencontainers.image.version={version()}",
+                "--label",
+                f"{WITH_LABEL}={os.pathsep.join(str(Path(d).resolve()) for d in with_dirs)}",
                 "-t",
                 tag,
                 str(context),

@@ -72,7 +72,7 @@ from swarmbed.tools.deploy.host import (
     say,
     version,
 )
-from swarmbed.tools.deploy.image import build_image
+from swarmbed.tools.deploy.image import baked_dirs, build_image
 from swarmbed.tools.deploy.layout import (
     CONTROLLER_PATH_ENV,
     MOUNTED_CONTROLLERS,
@@ -582,7 +582,7 @@ def restart_task(run: str, robot_id: int) -> str:
 
 def swarm_fault(run: str, kind: str, robots: Iterable[int]) -> list[str]:
     """A process fault on a stack's robots: `containers.docker_fault`'s contract, for
-    `faults.ContainerFaults` (the one runner of container faults)."""
+    `faults.ContainerFaults` (the bus side of the one fault runner, `FaultRunner`, on containers)."""
     act = {
         "kill": kill_task,
         "freeze": pause_task,
@@ -946,7 +946,7 @@ def run_scenario_swarm(
     """
     t0 = time.monotonic()
     if build:  # the tasks must run the code this host runs; warm, seconds
-        image, _ = build_image(tag=image)
+        image, _ = build_image(tag=image, with_dirs=baked_dirs(image))  # an image made --with DIR keeps DIR
     rd, stack_file = write_stack(
         scenario, out_dir, zones=zones, nodes=nodes, image=image, controller_paths=controller_paths
     )
