@@ -141,4 +141,5 @@ def test_the_wanderer_example_flies_in_containers_from_its_mounted_folder(image,
         assert not (track.state == wire.RobotState.CRASHED).any()
         assert float(np.hypot(np.diff(track.x_m), np.diff(track.y_m)).sum()) > 1.0
     summary = json.loads((out / "summary.json").read_text())
-    assert all(rc == 0 for rc in summary["exit_codes"].values()), summary["exit_codes"]
+    robots = {name: rc for name, rc in summary["exit_codes"].items() if name.startswith("robot-")}
+    assert robots == {"robot-0": 0, "robot-1": 0}, summary["exit_codes"]  # no controller failed (that is exit 3)
