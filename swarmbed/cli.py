@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 
 from swarmbed.core.errors import UserError
@@ -94,5 +95,16 @@ def _user_message(exc: BaseException) -> str:
     return str(exc)
 
 
+def process_main() -> int:
+    """`python -m swarmbed.cli VERB`, as the launcher starts every process of a run: `main`, and
+    then a stop signal ignored. The launcher sends its SIGTERM to whatever is still alive as
+    the run ends; one that lands while a finished process's interpreter is exiting would turn
+    a clean end into death by SIGTERM (-15) in the summary's exit codes."""
+    rc = main()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, signal.SIG_IGN)
+    return rc
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(process_main())

@@ -356,7 +356,9 @@ def test_robot_tasks_frozen_restarted_and_killed(swarm_run):
     (kill,) = _fault_events(log, "kill")
     assert kill.robots == [killed] and kill.detail["live"] == 1 and kill.source == "launcher"
     assert 200 <= kill.tick < sc.ticks - 100, kill.tick  # the run's tick when it acted (the command takes a while)
-    assert log.telemetry[killed].tick[-1] <= kill.tick + 5  # its container gone, its process with it
+    # its container gone, its process with it: the event is logged at the tick the order was
+    # taken up, and `docker kill` of a task takes a moment (ticks, under load): within 1 s, as compose's
+    assert log.telemetry[killed].tick[-1] < kill.tick + 50
     assert [e.tick for e in log.events if e.kind == "robot_lost" and e.robots == [killed]] != []
     for k in (frozen, restarted):
         assert log.telemetry[k].tick[-1] >= sc.ticks - 2, k  # flew to the end
