@@ -230,8 +230,8 @@ def runtime_requirements(
         if canonicalize_name(Requirement(r).name) not in skip
     ]
     while todo:
-        req, extras = todo.pop()
-        if req.marker is not None and not any(req.marker.evaluate({"extra": e}) for e in extras):
+        req, active_extras = todo.pop()
+        if req.marker is not None and not any(req.marker.evaluate({"extra": e}) for e in active_extras):
             continue
         name = canonicalize_name(req.name)
         try:
