@@ -16,8 +16,8 @@ from swarmbed.agent.role_io import Heard, Outgoing, RoleOutput
 from swarmbed.core import wire
 from swarmbed.core.agent_params import AgentParams
 
-# A beacon's navigation signal: (d^b in its own frame, perch at its tip) or None.
-NavSource = Callable[[wire.Sense], tuple[tuple[float, float, float], bool] | None]
+# A beacon's navigation signal: (d^b in its own frame, its NAV_PERCH / NAV_DOOR flags) or None.
+NavSource = Callable[[wire.Sense], tuple[tuple[float, float, float], int] | None]
 
 
 def static_nav(nav_m: tuple[float, float, float] | None, perch_margin_m: float) -> NavSource:
@@ -27,10 +27,10 @@ def static_nav(nav_m: tuple[float, float, float] | None, perch_margin_m: float) 
     within `perch_margin_m` of that height puts the explorer's top at the ceiling.
     """
 
-    def source(sense: wire.Sense) -> tuple[tuple[float, float, float], bool] | None:
+    def source(sense: wire.Sense) -> tuple[tuple[float, float, float], int] | None:
         if nav_m is None:
             return None
-        return nav_m, nav_m[2] >= sense.ceiling_m - perch_margin_m
+        return nav_m, pk.NAV_PERCH if nav_m[2] >= sense.ceiling_m - perch_margin_m else 0
 
     return source
 
@@ -61,8 +61,8 @@ class BeaconRole:
             if nav is None:
                 d, flags = (0.0, 0.0, 0.0), 0
             else:
-                d, perch = nav
-                flags = pk.NAV_VALID | (pk.NAV_PERCH if perch else 0)
+                d, nav_flags = nav
+                flags = pk.NAV_VALID | nav_flags
             seen = {det.emitter_id: det for det in sense.detections}
             for k in sorted(self.requests):
                 det = seen.get(k)

@@ -29,6 +29,7 @@ DIST_UNIT_M = 0.01
 # NavInfo.flags
 NAV_PERCH = 1 << 0  # the tip of d^b is at the ceiling: perch there
 NAV_VALID = 1 << 1  # d^b is a real signal (a beacon without one still serves as a static reference)
+NAV_DOOR = 1 << 2  # the tip stands in front of a door: perch there though a beacon hangs within spot_taken_m
 
 
 class PacketError(ValueError):

@@ -16,6 +16,14 @@ The paper's mapping function, in four steps:
    axes: beacons align their heading with their neighbours (the yaw controller, Sect.
    III-A.2), so body axes are common to the whole network.
 
+Beyond the paper (ours): `gaps`, the doors. Thresholded labels cannot show a door seen at
+an angle: the wall beside it reads as far as the room behind it (a wall 1.5 m away reads
+2.5 m at 37 degrees from its line), and a door seen from a few metres fills one or two of
+the scanner's 32 rays, far less than any sector wide enough to be trusted. A door is a jump
+in depth instead: a few consecutive readings much longer than the two either side of them,
+the walls of its jambs (the gaps of "nearness diagram" navigation, Minguez & Montano 2004).
+The two jamb readings give the door's place and its width across the line of flight.
+
 Angles are radians, measured in the beacon's frame clockwise from the nose, like the IR
 bearings (eq. 2) and the proximity directions i·2π/N (eq. 12). Labels live on a grid of
 `CELLS` one-degree cells; cell c is centred on c·2π/CELLS, so a reading's sector is
@@ -200,6 +208,74 @@ def choose_expansion(
             if accept is None or accept(direction):
                 return Expansion(direction_rad=direction, sector=sector, cardinal=cardinal)
     return None
+
+
+@dataclass(frozen=True)
+class Gap:
+    """A gap in a wall (a door), from the readings that jump past its jambs; beacon frame."""
+
+    direction_rad: float  # towards the middle of the doorway, clockwise from the nose
+    near_m: float  # to the middle of the doorway
+    far_m: float  # the shortest reading through it: how deep the space behind it is, from here
+    width_m: float  # across the line of flight (an upper bound: the jambs lie between the rays)
+    middle_xy_m: tuple[float, float]  # the doorway's middle, halfway between the jambs' wall points
+    normal_xy: tuple[float, float]  # unit vector square to the jambs' line, pointing through the door
+
+    @property
+    def incidence_rad(self) -> float:
+        """The angle between the line of flight from here and the door's normal: 0 straight through."""
+        x, y = self.middle_xy_m
+        c = (x * self.normal_xy[0] + y * self.normal_xy[1]) / max(math.hypot(x, y), 1e-9)
+        return math.acos(max(-1.0, min(1.0, c)))
+
+
+def gaps(ranges_m: ArrayLike, min_jump_m: float, max_rays: int) -> list[Gap]:
+    """Doors: a rise in depth of at least `min_jump_m`, then a fall of as much within `max_rays` readings.
+
+    The reading before the rise and the one after the fall are the jambs; of the falls
+    within reach, the one onto the shortest reading (a wall, not the room's far corner seen
+    through the door). The doorway's middle is halfway between the jambs' wall points, its
+    width the distance between them across the line from here to that middle. Clockwise
+    from the nose, by the rise.
+    """
+    r = np.nan_to_num(np.asarray(ranges_m, dtype=float).reshape(-1), nan=0.0, posinf=0.0, neginf=0.0)
+    n = len(r)
+    if n < 3:
+        return []
+    angles = reading_angles(n)
+    rise = r - np.roll(r, 1) >= min_jump_m  # reading i is much longer than i - 1
+    fall = r - np.roll(r, -1) >= min_jump_m  # reading i is much longer than i + 1
+    found = []
+    for a in np.flatnonzero(rise).tolist():
+        ends = [(a + k) % n for k in range(max_rays) if fall[(a + k) % n]]
+        if not ends:
+            continue
+        b = min(ends, key=lambda i: (r[(i + 1) % n], i))
+        before, after = (a - 1) % n, (b + 1) % n
+        p = np.array(polar_to_xy(float(r[before]), float(angles[before])))
+        q = np.array(polar_to_xy(float(r[after]), float(angles[after])))
+        mid = (p + q) / 2
+        near = float(np.hypot(*mid))
+        if near < 1e-6:
+            continue
+        u = mid / near
+        across = q - p
+        width = abs(float(across[0] * u[1] - across[1] * u[0]))
+        normal = np.array([-across[1], across[0]]) / max(float(np.hypot(*across)), 1e-9)
+        if normal @ mid < 0:
+            normal = -normal
+        run = r[[(a + i) % n for i in range((b - a) % n + 1)]]
+        found.append(
+            Gap(
+                bearing_of(float(mid[0]), float(mid[1])),
+                near,
+                float(run.min()),
+                width,
+                (float(mid[0]), float(mid[1])),
+                (float(normal[0]), float(normal[1])),
+            )
+        )
+    return found
 
 
 def range_towards(ranges_m: ArrayLike, direction_rad: float) -> float:

@@ -45,6 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarmbed.agent import packets as pk
 from swarmbed.agent import sectors
 from swarmbed.agent.hop_counts import (
     FLAG_EDGE,
@@ -78,14 +79,17 @@ class NavSignal:
     d_m: tuple[float, float, float] | None = None
     via_id: int = -1
     direction_rad: float | None = None  # clockwise from the nose
+    door: bool = False  # EXPAND to a spot in front of a door: it may neighbour a beacon (`_gap_expansion`)
 
     @property
     def perch(self) -> bool:
         return self.kind == EXPAND
 
-    def as_nav(self) -> tuple[tuple[float, float, float], bool] | None:
-        """(d^b, perch at its tip) or None: what agent/beacon_role.py's `NavSource` returns."""
-        return None if self.d_m is None else (self.d_m, self.perch)
+    def as_nav(self) -> tuple[tuple[float, float, float], int] | None:
+        """(d^b, its NAV_PERCH / NAV_DOOR flags) or None: what agent/beacon_role.py's `NavSource` returns."""
+        if self.d_m is None:
+            return None
+        return self.d_m, (pk.NAV_PERCH if self.perch else 0) | (pk.NAV_DOOR if self.door else 0)
 
 
 HOLD_SIGNAL = NavSignal(HOLD)
@@ -186,6 +190,9 @@ class BeaconLogic:
         self.explored_rad: list[float] = []  # bearings of neighbours that redeployed from here
         self.holes: dict[int, tuple[float, float]] = {}  # lost neighbours: where they hung, own frame
         self.refilling = False  # the expansion spot is a hole's
+        self.through_gap = False  # the expansion spot is by a door (`_gap_expansion`)
+        self.door_front = False  # ...in front of it, where it may neighbour a beacon
+        self.closed_doors_rad: list[float] = []  # door spots an explorer found taken or out of reach
         self._window_rows = max(1, params.range_window_ticks // RANGE_SAMPLE_TICKS)
         self._window: np.ndarray | None = None  # (rows, readings) ring of the latest samples
         self._window_filled = 0
@@ -235,6 +242,12 @@ class BeaconLogic:
         from, and the next hop period picks another direction (or none).
         """
         d = sectors.wrap_2pi(direction_rad)
+        e = self.expansion
+        if self.through_gap and e is not None and sectors.angular_distance(d, e.direction_rad) <= SAME_DIRECTION_RAD:
+            # A door's spot: only that door is closed. Marking a beacon sector around it would
+            # close the corridor beside it too.
+            self.closed_doors_rad.append(d)
+            return
         for k, (x, y) in list(self.holes.items()):
             if sectors.angular_distance(d, sectors.bearing_of(x, y)) <= SAME_DIRECTION_RAD:
                 del self.holes[k]  # refilled from elsewhere, out of this beacon's sight
@@ -416,14 +429,67 @@ class BeaconLogic:
         found = sectors.choose_expansion(
             labels, p.min_empty_sector_rad, p.open_sector_rad, p.cardinal_clear_rad, accept, deep_labels=deep
         )
-        return (found, spot(found.direction_rad)) if found else (None, None)
+        self.through_gap = self.door_front = False
+        if found:
+            return found, spot(found.direction_rad)
+        return self._gap_expansion(ranges, labels, beacons_xy)
+
+    def _gap_expansion(
+        self, ranges: np.ndarray, labels: np.ndarray, beacons_xy: list[tuple[float, float]]
+    ) -> tuple[sectors.Expansion | None, float | None]:
+        """No sector to expand into: the first door (`sectors.gaps`) with an uncovered spot by it, or none.
+
+        Ours, beyond the paper's mapping function. A door seen nearly square on
+        (`door_incidence_rad`) is flown through: the spot lies on the line through the
+        doorway's middle, `beacon_spacing_m` out where the space behind allows (a wall margin
+        short of the far reading), at least `gap_enter_m` past the doorway, so that the
+        beacon perching there does not hang in it. A door seen at a slant is too narrow
+        from here for a robot flying straight at it: the spot offered is in front of it,
+        `gap_front_m` back from its middle along its normal, which only has to keep
+        `gap_front_gap_m` from other beacons; the beacon that perches there sees the door
+        square on and sends the next explorer through. A door `explored` already (a
+        neighbour redeployed that way, an explorer found the spot taken or out of reach)
+        is not offered again, nor a spot another beacon covers.
+        """
+        p = self.params
+        for gap in sectors.gaps(ranges, p.gap_jump_m, p.gap_max_rays):
+            if gap.near_m > p.beacon_spacing_m:
+                continue
+            if labels[int(round(gap.direction_rad / sectors.CELL_RAD)) % sectors.CELLS] == sectors.EXPLORED:
+                continue
+            (mx, my), (nx, ny) = gap.middle_xy_m, gap.normal_xy
+            fx, fy = mx - p.gap_front_m * nx, my - p.gap_front_m * ny  # in front of the door
+            front = gap.incidence_rad > p.door_incidence_rad and math.hypot(fx, fy) >= p.gap_front_gap_m
+            if front:
+                x, y, s = fx, fy, math.hypot(fx, fy)
+                if sectors.range_towards(ranges, sectors.bearing_of(x, y)) < s + p.gap_front_gap_m / 2:
+                    continue
+                gap_m, others = p.gap_front_gap_m, beacons_xy
+            else:  # square on, or this beacon is in front of it already
+                if gap.width_m < p.min_opening_m:
+                    continue
+                room_m = gap.far_m - p.wall_margin_m
+                s = max(min(p.beacon_spacing_m, room_m), gap.near_m + p.gap_enter_m)
+                if s > room_m or s < p.min_spot_gap_m:
+                    continue
+                x, y = sectors.polar_to_xy(s, gap.direction_rad)
+                # Beacons this side of the door's wall do not see behind it: only those beyond count.
+                gap_m = p.min_spot_gap_m
+                others = [(bx, by) for bx, by in beacons_xy if (bx - mx) * nx + (by - my) * ny > 0]
+            direction = sectors.bearing_of(x, y)
+            if any(sectors.angular_distance(direction, c) <= SAME_DIRECTION_RAD for c in self.closed_doors_rad):
+                continue
+            if all(math.hypot(x - bx, y - by) >= gap_m for bx, by in others):
+                self.through_gap, self.door_front = True, front
+                return sectors.Expansion(direction, sectors.Sector(direction, 0.0), cardinal=False), s
+        return None, None
 
     def _nav_signal(self, sense: wire.Sense) -> NavSignal:
         if self.expansion is not None:
             theta = self.expansion.direction_rad
             assert self.spot_m is not None  # _expansion() sets both or neither
             x, y = sectors.polar_to_xy(self.spot_m, theta)
-            return NavSignal(EXPAND, (x, y, sense.ceiling_m), direction_rad=theta)
+            return NavSignal(EXPAND, (x, y, sense.ceiling_m), direction_rad=theta, door=self.door_front)
         located = [n for n in self.hops.neighbours.fresh() if n.robot_id in self.seen]
         towards = min((n for n in located if n.rev != UNKNOWN), key=lambda n: (n.rev, n.robot_id), default=None) or min(
             # Past RH_MAX: towards empty space far away, if there is any.
@@ -460,7 +526,7 @@ class BeaconLogic:
         if self._leave_at_s is not None:
             return "leaving"
         if self.expansion is not None:
-            return "refill" if self.refilling else "edge"
+            return "refill" if self.refilling else "door" if self.through_gap else "edge"
         if self._terminated_since_s is not None:
             return "terminated"
         return "relay"

@@ -13,7 +13,10 @@ the swarm; `swarm_explorer(view, rng)` is that explorer:
   - it waits on the ground until its reference has a signal for it, and lands where it is
     when its reference has had none for `idle_land_s` ("idle"), to go again when one comes;
   - it climbs to perch only within `perch_near_m` of its spot, and only if no other
-    beacon hangs within `spot_taken_m` of it; blocked there, it tells the guide;
+    beacon hangs within `spot_taken_m` of it; blocked there, it tells the guide; so it
+    does when it has flown a perch leg for `spot_reach_s` without getting there (ours: a
+    door too narrow, a spot behind a wall the guide misjudged), and the guide offers
+    another spot or none;
   - fail-safe: with nothing heard from any beacon for `failsafe_hold_s` while flying, it
     holds where it is (mode "failsafe"); silent for twice that, it lands, and goes again
     once a beacon in sight signals it a way (its own may have been killed under it). A landed
@@ -82,6 +85,9 @@ class SwarmRules(ExplorerRules):
         self.blocked_since_s: float | None = None
         self.reported_s = -math.inf
         self.spot_blocked_by = -1  # the beacon found on the tip of the current perch leg, or -1
+        self.spot_reach_s = view.params.swarm.spot_reach_s
+        self.leg_key: tuple | None = None  # the perch leg being flown: (reference, its tip), and since when
+        self.leg_since_s = 0.0
         self.idle_land_s = view.params.swarm.idle_land_s
         self.perch_near_m = view.params.swarm.perch_near_m
         self.idle_since_s: float | None = None
@@ -199,10 +205,21 @@ class SwarmRules(ExplorerRules):
         out.terms.update(self.advice_terms)
         out.terms.update({"silent_s": self.silent_s, "spot_blocked_by": float(self.spot_blocked_by)})
 
+    def _out_of_reach(self, ex: ExplorerRole, now: float) -> bool:
+        """On the same perch leg for `spot_reach_s` and not perched: the spot cannot be reached from here."""
+        wps = ex.waypoints.waypoints
+        if ex.ref is None or not wps or not wps[-1].perch or ex.mode not in AIRBORNE:
+            self.leg_key = None
+            return False
+        key = (ex.ref, wps[-1].xyz_b[:2])
+        if key != self.leg_key:
+            self.leg_key, self.leg_since_s = key, now
+        return now - self.leg_since_s >= self.spot_reach_s
+
     def _report_taken_spot(self, ex: ExplorerRole, sense: wire.Sense, out: RoleOutput) -> None:
-        """Blocked at a taken spot for a while: tell the guiding beacon, once a second, which spot."""
+        """Blocked at a taken spot (or out of reach of it) for a while: tell the guiding beacon, once a second."""
         now = sense.sim_time_s
-        if self.spot_blocked_by < 0 or ex.ref is None:
+        if (self.spot_blocked_by < 0 and not self._out_of_reach(ex, now)) or ex.ref is None:
             self.blocked_since_s = None
             return
         if self.blocked_since_s is None:
@@ -282,7 +299,11 @@ class SwarmRules(ExplorerRules):
             return -1
         tip_b = np.asarray(ex.waypoints.waypoints[-1].xyz_b[:2])
         tip_e = (rot_z(-ex.delta)[:2, :2] @ (tip_b - p_hat[:2])).tolist()
-        return self.swarm.beacon_near(sense, tip_e, self.params.swarm.spot_taken_m, exclude=(ex.ref,))
+        info = ex.fresh_info(ex.ref, sense.tick)
+        door = info is not None and bool(info.flags & pk.NAV_DOOR)
+        sw = self.params.swarm
+        radius_m = sw.gap_front_gap_m * 0.8 if door else sw.spot_taken_m  # a door's spot may neighbour a beacon
+        return self.swarm.beacon_near(sense, tip_e, radius_m, exclude=(ex.ref,))
 
 
 def swarm_explorer(view: AgentView, rng: np.random.Generator) -> ExplorerRole:

@@ -117,6 +117,19 @@ class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/
     # Sectors are sized by the readings that make them: one 45-degree proximity bin must be
     # enough, or a 3.4 m corridor (whose diagonal readings hit the walls) is never expanded into.
     min_empty_sector_rad: float = 0.7
+    # Doors (ours, agent/swarm.py `_gap_expansion`): with no sector to expand into, a beacon
+    # offers a spot by a gap in a wall: a run of at most gap_max_rays readings gap_jump_m longer
+    # than the jambs either side. Seen within door_incidence_rad of square on and at least
+    # min_opening_m across the line of flight (an upper bound: a robot is 0.5 m across), the
+    # spot is through it, at least gap_enter_m past the doorway; seen at a slant, the spot is
+    # gap_front_m in front of it, at least gap_front_gap_m from any beacon.
+    gap_jump_m: float = 1.0
+    gap_max_rays: int = 4
+    min_opening_m: float = 0.6
+    door_incidence_rad: float = 0.6
+    gap_enter_m: float = 0.9
+    gap_front_m: float = 1.0
+    gap_front_gap_m: float = 1.2
     beacon_sector_rad: float = 1.5707963267948966  # the paper's 90-degree sector around each observed beacon
     beacon_sector_range_m: float = 5.0  # farther beacons (a lattice's diagonals at 1.41 spacing) mark no sector
     open_sector_rad: float = 1.5  # an empty sector this wide (86 deg) is a large open area: confine to cardinals
@@ -132,6 +145,7 @@ class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/
     leave_notice_s: float = 1.0  # a redeploying beacon announces its departure this long before it lets go
     perch_near_m: float = 0.5  # an explorer starts its climb to perch this close (horizontally) to its spot
     spot_taken_m: float = 2.0  # an explorer does not perch where a beacon already hangs this close to its spot
+    spot_reach_s: float = 40.0  # an explorer on one perch leg this long without perching reports its spot out of reach
     idle_land_s: float = 10.0  # an explorer whose reference has had no signal this long lands (and waits for one)
     # A neighbour that falls silent without a leaving notice (killed, frozen, broken) leaves a
     # hole: its place is the next spot offered, this far beyond it (short of it near a wall):
@@ -147,6 +161,11 @@ class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/
             raise ValueError("rh_max and fwd_max must fit the hop packet's one-byte counts: expected <= 255")
         if self.hop_period_ticks < 1 or self.range_window_ticks < 1:
             raise ValueError("hop_period_ticks and range_window_ticks: expected >= 1")
+        if self.gap_max_rays < 0 or self.gap_jump_m <= 0 or self.spot_reach_s <= 0:
+            raise ValueError(
+                f"gap_max_rays = {self.gap_max_rays}, gap_jump_m = {self.gap_jump_m}, spot_reach_s = "
+                f"{self.spot_reach_s}: expected gap_max_rays >= 0 (0: no doors), gap_jump_m > 0, spot_reach_s > 0"
+            )
         if not 0.0 < self.min_empty_sector_rad <= self.open_sector_rad:
             raise ValueError(
                 f"min_empty_sector_rad = {self.min_empty_sector_rad}, open_sector_rad = {self.open_sector_rad}:"

@@ -61,8 +61,10 @@ class FloorResult:
     curve: list[float] = field(repr=False)  # coverage seen at each second
 
 
-def run_floor(seed: int, robots: int, duration_s: float, size_m=floorplan.DEFAULT_SIZE_M) -> FloorResult:
-    """One generated floor, stepped for `duration_s` simulated seconds."""
+def run_floor(
+    seed: int, robots: int, duration_s: float, size_m=floorplan.DEFAULT_SIZE_M, plot_path: Path | None = None
+) -> FloorResult:
+    """One generated floor, stepped for `duration_s` simulated seconds; its end drawn to `plot_path` if given."""
     from swarmbed.tools.inprocess import Lockstep
 
     floor = floorplan.generate(seed, size_m)
@@ -81,6 +83,7 @@ def run_floor(seed: int, robots: int, duration_s: float, size_m=floorplan.DEFAUL
     visited = np.zeros(len(rooms), dtype=bool)
     landings: Counter[str] = Counter()
     landing_from: dict[int, str] = {}
+    mode_now: dict[int, str] = {}
     crashes: Counter[str] = Counter()
     curve: list[float] = []
     t0 = time.perf_counter()
@@ -88,8 +91,10 @@ def run_floor(seed: int, robots: int, duration_s: float, size_m=floorplan.DEFAUL
         for _ in range(TICK_HZ):
             done = sim.step()
             for k, d in done.decisions.items():
-                if d.telemetry is not None and d.telemetry.mode not in LANDING_MODES:
-                    landing_from[k] = d.telemetry.mode  # the last thing it did before any landing
+                if d.telemetry is not None:
+                    mode_now[k] = d.telemetry.mode
+                    if d.telemetry.mode not in LANDING_MODES:
+                        landing_from[k] = d.telemetry.mode  # the last thing it did before any landing
             for ev in done.events:
                 if ev.kind == "crash":
                     crashes[str(ev.detail.get("into", "?"))] += 1
@@ -110,6 +115,11 @@ def run_floor(seed: int, robots: int, duration_s: float, size_m=floorplan.DEFAUL
             )
             visited |= inside.any(axis=0)
     missed = [r for r, v in zip(rooms, visited, strict=True) if not v]
+    if plot_path is not None:
+        modes = [
+            landing_from.get(k, "?") if mode_now.get(k) in LANDING_MODES else mode_now.get(k, "?") for k in sim.ids
+        ]
+        plot_floor(floor, cover, world.s.xy_m.copy(), world.state.copy(), modes, base, plot_path)
 
     def first(frac: float) -> float | None:
         return next((float(i + 1) for i, c in enumerate(curve) if c >= frac), None)
@@ -135,14 +145,58 @@ def run_floor(seed: int, robots: int, duration_s: float, size_m=floorplan.DEFAUL
     )
 
 
-def _run_one(job: tuple[int, int, float, tuple[float, float]]) -> FloorResult:
+def plot_floor(floor, cover: CoverageMap, xy_m: np.ndarray, state: np.ndarray, modes, base: int, path: Path) -> None:
+    """One floor at the end of its run: what was seen, the beacons, and where every other robot ended and why."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    w, h = floor.size_m
+    fig, ax = plt.subplots(figsize=(w / 2.2, h / 2.2 + 0.8), dpi=100)
+    floor.draw(ax)
+    c = cover.cell_m
+    for (x, y), seen in zip(cover.points, cover.seen, strict=True):
+        ax.add_patch(
+            plt.Rectangle((x - c / 2, y - c / 2), c, c, color="#9fd89f" if seen else "#f3b0b0", lw=0, zorder=1)
+        )
+    kinds = {
+        "perched beacon": (state == PERCHED, "^", "navy"),
+        "crashed": (state == int(wire.RobotState.CRASHED), "X", "red"),
+        "on the floor": ((state == int(wire.RobotState.LANDED)), "s", "darkorange"),
+        "flying": (state == int(wire.RobotState.FLYING), "o", "teal"),
+    }
+    for label, (mask, marker, colour) in kinds.items():
+        mask = mask.copy()
+        mask[base] = False
+        if mask.any():
+            ax.scatter(*xy_m[mask].T, marker=marker, s=28, color=colour, label=f"{label} ({int(mask.sum())})", zorder=7)
+    landed = np.flatnonzero(state == int(wire.RobotState.LANDED))
+    for i in landed:
+        if i != base:
+            ax.annotate(modes[i], xy_m[i], fontsize=5, xytext=(3, -6), textcoords="offset points", zorder=8)
+    ax.set_title(f"{floor.describe()}\nseen {cover.seen_fraction:.2f} (green), unseen (red)", fontsize=8)
+    ax.legend(loc="upper right", fontsize=6, framealpha=0.8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _run_one(job: tuple[int, int, float, tuple[float, float], Path | None]) -> FloorResult:
     return run_floor(*job)
 
 
 def sweep(
-    seeds, robots: int, duration_s: float, size_m=floorplan.DEFAULT_SIZE_M, jobs: int = 1, progress: bool = True
+    seeds,
+    robots: int,
+    duration_s: float,
+    size_m=floorplan.DEFAULT_SIZE_M,
+    jobs: int = 1,
+    progress: bool = True,
+    plots: Path | None = None,
 ) -> list[FloorResult]:
-    todo = [(s, robots, duration_s, size_m) for s in seeds]
+    """`run_floor` on each seed, `jobs` at once; with `plots`, each floor's end drawn there as floor-SEED.png."""
+    todo = [(s, robots, duration_s, size_m, None if plots is None else plots / f"floor-{s}.png") for s in seeds]
     bar = None
     if progress:
         from tqdm import tqdm
@@ -268,12 +322,12 @@ def run(args) -> int:
     floorplan.generate(seeds[0], size).to_toml(args.robots, args.duration)  # bad --robots: said before any work
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    results = sweep(seeds, args.robots, args.duration, size, args.jobs)
+    results = sweep(seeds, args.robots, args.duration, size, args.jobs, plots=out)
     total = summarise(results)
     (out / "sweep.json").write_text(json.dumps({"summary": total, "floors": [asdict(r) for r in results]}, indent=1))
     md = table(results, total)
     (out / "sweep.md").write_text(md + "\n")
     plot(results, out / "coverage.png")
     print(md)
-    print(f"→ {out}/sweep.json, sweep.md, coverage.png")
+    print(f"→ {out}/sweep.json, sweep.md, coverage.png, floor-SEED.png (each floor at its end)")
     return 0

@@ -109,6 +109,19 @@ class Floor:
 
         w, h = self.size_m
         fig, ax = plt.subplots(figsize=(w / 2.5, h / 2.5 + 0.6), dpi=100)
+        self.draw(ax)
+        if robots_xy_m is not None and len(robots_xy_m):
+            ax.scatter(*np.asarray(robots_xy_m).T, s=8, color="navy", label="robots")
+        ax.legend(loc="upper right", fontsize=7)
+        fig.tight_layout()
+        fig.savefig(path)
+        plt.close(fig)
+
+    def draw(self, ax, shade: bool = True) -> None:
+        """The plan on a matplotlib axis: spaces (shaded, named), walls, the base; title and limits."""
+        import matplotlib.pyplot as plt
+
+        w, h = self.size_m
         colours = {
             "lobby": "#e8f0e0",
             "corridor": "#eeeeee",
@@ -119,22 +132,17 @@ class Floor:
         }
         for s in self.spaces:
             x0, y0, x1, y1 = s.rect
-            ax.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, color=colours[s.kind], lw=0))
+            if shade:
+                ax.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, color=colours[s.kind], lw=0, zorder=0))
             label = s.name + (f"\ndoor {s.door_m:.2f} m" if s.door_m else "")
-            ax.text((x0 + x1) / 2, (y0 + y1) / 2, label, ha="center", va="center", fontsize=7)
+            ax.text((x0 + x1) / 2, (y0 + y1) / 2, label, ha="center", va="center", fontsize=7, zorder=5)
         for x0, y0, x1, y1 in self.walls + ((0, 0, w, 0), (w, 0, w, h), (w, h, 0, h), (0, h, 0, 0)):
-            ax.plot([x0, x1], [y0, y1], color="black", lw=2)
-        ax.plot(*self.base_xy_m, marker="*", color="crimson", ms=12, label="base")
-        if robots_xy_m is not None and len(robots_xy_m):
-            ax.scatter(*np.asarray(robots_xy_m).T, s=8, color="navy", label="robots")
+            ax.plot([x0, x1], [y0, y1], color="black", lw=2, zorder=4)
+        ax.plot(*self.base_xy_m, marker="*", color="crimson", ms=12, label="base", ls="none", zorder=6)
         ax.set_aspect("equal")
         ax.set_xlim(-0.3, w + 0.3)
         ax.set_ylim(-0.3, h + 0.3)
         ax.set_title(self.describe(), fontsize=9)
-        ax.legend(loc="upper right", fontsize=7)
-        fig.tight_layout()
-        fig.savefig(path)
-        plt.close(fig)
 
     def to_toml(self, robots: int, duration_s: float = 600.0) -> str:
         """A scenario of this floor: the base in the lobby, `robots - 1` explorers around it."""

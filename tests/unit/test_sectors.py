@@ -168,3 +168,52 @@ def test_polar_helpers_follow_eq_2():
     assert (x, y) == pytest.approx((0.0, -2.0))
     assert sectors.bearing_of(0.0, -2.0) == pytest.approx(math.pi / 2)
     assert sectors.bearing_of(0.0, 2.0) == pytest.approx(3 * math.pi / 2)
+
+
+# -- doors: gaps in a wall (ours) --------------------------------------------------------
+
+
+def corridor_with_door(door_x0_m, door_w_m, wall_m=1.0, room_depth_m=5.0, other_wall_m=1.2, rays=32, cap_m=8.0):
+    """32 scanner readings of a beacon in a corridor along its nose: a wall `wall_m` to its left
+    (y > 0) with a door from x = door_x0_m, `door_w_m` wide, onto a room `room_depth_m` deep;
+    the other wall `other_wall_m` to its right."""
+    out = []
+    for a in sectors.reading_angles(rays):
+        dx, dy = math.cos(a), -math.sin(a)
+        r = cap_m
+        if dy > 1e-9:
+            t = wall_m / dy
+            through = door_x0_m <= t * dx <= door_x0_m + door_w_m
+            r = min(r, (wall_m + room_depth_m) / dy if through else t)
+        elif dy < -1e-9:
+            r = min(r, other_wall_m / -dy)
+        out.append(r)
+    return np.array(out)
+
+
+def door_gap(ranges, door_x0_m, door_w_m, wall_m=1.0):
+    centre = np.array([door_x0_m + door_w_m / 2, wall_m])
+    return min(sectors.gaps(ranges, P.gap_jump_m, P.gap_max_rays), key=lambda g: np.hypot(*(g.middle_xy_m - centre)))
+
+
+@pytest.mark.parametrize(("wall_m", "door_x0_m"), [(1.0, 0.5), (1.0, 1.0), (1.5, 1.5)])
+def test_a_door_at_a_slant_is_a_gap_where_the_door_is(wall_m, door_x0_m):
+    ranges = corridor_with_door(door_x0_m, 1.2, wall_m=wall_m)
+    g = door_gap(ranges, door_x0_m, 1.2, wall_m=wall_m)
+    assert np.hypot(*(np.array(g.middle_xy_m) - (door_x0_m + 0.6, wall_m))) < 0.5, g
+    assert g.normal_xy == pytest.approx((0.0, 1.0), abs=0.1)  # square to the wall, pointing into the room
+    assert g.far_m > 2.5 and 0.5 < g.width_m < 2.0
+    assert g.incidence_rad > 0.3  # seen at a slant: the robot would not fit through from here
+
+
+def test_a_door_square_on_is_seen_square_on():
+    g = door_gap(corridor_with_door(-0.45, 0.9, wall_m=1.5), -0.45, 0.9, wall_m=1.5)
+    assert g.incidence_rad < 0.2 and g.width_m >= P.min_opening_m
+    assert g.direction_rad == pytest.approx(3 * math.pi / 2, abs=0.15)  # on the left
+
+
+def test_a_wall_without_a_door_has_no_gap_in_it():
+    ranges = corridor_with_door(0.0, 0.0)
+    for g in sectors.gaps(ranges, P.gap_jump_m, P.gap_max_rays):
+        x, y = g.middle_xy_m
+        assert not (y > 0.5 and abs(x) < 3.0), g  # along the corridor, perhaps; never in the wall beside

@@ -354,26 +354,40 @@ class PureFloor:
         for _ in range(round(seconds / (PERIOD * TICK_S))):
             self.step()
 
-    def place_next(self, k=None):
-        """An explorer from the base follows the navigation signals and perches where one says so."""
-        at, visited = 0, set()
-        while at not in visited:  # while counts climb to nowhere, signals can go round in circles
-            visited.add(at)
-            nav = self.logic[at].nav
-            if nav.kind == EXPAND:
-                spot = self.xy[at] + np.array(nav.d_m[:2])
-                if any(np.hypot(*(spot - q)) < self.params.min_spot_gap_m for q in self.xy.values()):
+    def place_next(self, k=None, report_taken=False):
+        """An explorer from the base follows the navigation signals and perches where one says so.
+
+        With `report_taken`, one that finds a beacon at its spot (within `spot_taken_m`, or
+        less beside a door) tells the guide, as explorers do, and the next explorer goes.
+        """
+        for _attempt in range(20 if report_taken else 1):
+            at, visited = 0, set()
+            while at not in visited:  # while counts climb to nowhere, signals can go round in circles
+                visited.add(at)
+                nav = self.logic[at].nav
+                if nav.kind == EXPAND:
+                    spot = self.xy[at] + np.array(nav.d_m[:2])
+                    near_m = self.params.gap_front_gap_m * 0.8 if nav.door else self.params.min_spot_gap_m
+                    if report_taken and not nav.door:
+                        near_m = self.params.spot_taken_m
+                    if not any(np.hypot(*(spot - q)) < near_m for q in self.xy.values()):
+                        return self.add(spot, k=k)
+                    if not report_taken:
+                        return None
+                    self.logic[at].note_spot_taken(nav.direction_rad)
+                    self.run(1.0)
+                    break
+                if nav.kind != PASS or nav.via_id not in self.logic:
                     return None
-                return self.add(spot, k=k)
-            if nav.kind != PASS or nav.via_id not in self.logic:
+                at = nav.via_id
+            else:
                 return None
-            at = nav.via_id
         return None
 
-    def deploy(self, n, settle_s=2.0):
+    def deploy(self, n, settle_s=2.0, report_taken=False):
         placed = []
         for _ in range(n):
-            k = self.place_next()
+            k = self.place_next(report_taken=report_taken)
             if k is None:
                 break
             placed.append(k)
@@ -581,3 +595,29 @@ def test_a_robot_seen_a_few_cycles_ago_still_explains_the_reading_it_shortens():
     # ...but not for ever: at tick 20 (17 ticks on) the short reading is a wall
     logic.step(sense(20, proximity=blocked), [])
     assert logic._window[2][0] == pytest.approx(0.75)  # the third sample taken
+
+
+def corridor_and_room_behind_a_door(door_x0_m):
+    """A corridor east from the base, 2.4 m wide; north of it, a 5 m x 5 m room behind a 0.9 m door."""
+    x0, x1, door = 4.0, 9.0, (door_x0_m, door_x0_m + 0.9)
+    walls = [(-2, -1.2, 14, -1.2), (14, -1.2, 14, 1.2), (-2, 1.2, -2, -1.2)]
+    walls += [(-2, 1.2, door[0], 1.2), (door[1], 1.2, 14, 1.2)]  # the corridor's north wall, with the door
+    walls += [(x0, 1.2, x0, 6.2), (x0, 6.2, x1, 6.2), (x1, 6.2, x1, 1.2)]
+    return walls, (x0, 1.2, x1, 6.2)
+
+
+@pytest.mark.parametrize("door_x0_m", [5.2, 6.0, 7.3])
+def test_a_room_behind_a_narrow_door_at_a_slant_gets_a_beacon(door_x0_m):
+    walls, (x0, y0, x1, y1) = corridor_and_room_behind_a_door(door_x0_m)
+
+    def deployed(params):
+        floor = PureFloor(walls, base_xy=(0.0, 0.0), params=params)
+        floor.run(2.0)
+        floor.deploy(12, report_taken=True)
+        return [xy for xy in floor.beacons_xy() if x0 < xy[0] < x1 and y0 < xy[1] < y1]
+
+    inside = deployed(P)
+    assert inside, "no beacon behind the door"
+    assert all(y > y0 + 0.5 for _x, y in inside)  # not hanging in the doorway
+    # The paper's mapping function alone never sees the door: the corridor fills and stops.
+    assert deployed(dataclasses.replace(P, gap_max_rays=0)) == []
