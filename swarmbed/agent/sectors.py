@@ -229,14 +229,15 @@ class Gap:
         return math.acos(max(-1.0, min(1.0, c)))
 
 
-def gaps(ranges_m: ArrayLike, min_jump_m: float, max_rays: int) -> list[Gap]:
+def gaps(ranges_m: ArrayLike, min_jump_m: float, max_rays: int, known: ArrayLike | None = None) -> list[Gap]:
     """Doors: a rise in depth of at least `min_jump_m`, then a fall of as much within `max_rays` readings.
 
     The reading before the rise and the one after the fall are the jambs; of the falls
     within reach, the one onto the shortest reading (a wall, not the room's far corner seen
     through the door). The doorway's middle is halfway between the jambs' wall points, its
     width the distance between them across the line from here to that middle. Clockwise
-    from the nose, by the rise.
+    from the nose, by the rise. With `known` (per reading), a gap any of whose readings or
+    jambs is not a reading of the room (a direction hidden behind a robot, filled in) is none.
     """
     r = np.nan_to_num(np.asarray(ranges_m, dtype=float).reshape(-1), nan=0.0, posinf=0.0, neginf=0.0)
     n = len(r)
@@ -252,6 +253,8 @@ def gaps(ranges_m: ArrayLike, min_jump_m: float, max_rays: int) -> list[Gap]:
             continue
         b = min(ends, key=lambda i: (r[(i + 1) % n], i))
         before, after = (a - 1) % n, (b + 1) % n
+        if known is not None and not all(known[(before + i) % n] for i in range((after - before) % n + 1)):
+            continue
         p = np.array(polar_to_xy(float(r[before]), float(angles[before])))
         q = np.array(polar_to_xy(float(r[after]), float(angles[after])))
         mid = (p + q) / 2

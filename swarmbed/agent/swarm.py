@@ -452,14 +452,19 @@ class BeaconLogic:
         is not offered again, nor a spot another beacon covers.
         """
         p = self.params
-        for gap in sectors.gaps(ranges, p.gap_jump_m, p.gap_max_rays):
-            if gap.near_m > p.beacon_spacing_m:
+        known = None
+        if self._window is not None:  # a direction never read unhidden is filled in: no jamb, no door
+            known = np.isfinite(self._window.max(axis=0)) | np.isfinite(self._clear)
+        for gap in sectors.gaps(ranges, p.gap_jump_m, p.gap_max_rays, known):
+            if gap.near_m > p.beacon_spacing_m or gap.far_m < gap.near_m + p.gap_jump_m:
                 continue
             if labels[int(round(gap.direction_rad / sectors.CELL_RAD)) % sectors.CELLS] == sectors.EXPLORED:
                 continue
             (mx, my), (nx, ny) = gap.middle_xy_m, gap.normal_xy
             fx, fy = mx - p.gap_front_m * nx, my - p.gap_front_m * ny  # in front of the door
             front = gap.incidence_rad > p.door_incidence_rad and math.hypot(fx, fy) >= p.gap_front_gap_m
+            if front and (gap.width_m > p.gap_max_door_m or gap.near_m > p.gap_front_reach_m):
+                continue  # wider than a door (open space, where sectors expand), or too far to be sure of
             if front:
                 x, y, s = fx, fy, math.hypot(fx, fy)
                 if sectors.range_towards(ranges, sectors.bearing_of(x, y)) < s + p.gap_front_gap_m / 2:

@@ -125,11 +125,13 @@ class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/
     # gap_front_m in front of it, at least gap_front_gap_m from any beacon.
     gap_jump_m: float = 1.0
     gap_max_rays: int = 4
-    min_opening_m: float = 0.6
-    door_incidence_rad: float = 0.6
+    min_opening_m: float = 0.7
+    door_incidence_rad: float = 0.9
     gap_enter_m: float = 0.9
     gap_front_m: float = 1.0
     gap_front_gap_m: float = 1.2
+    gap_max_door_m: float = 2.0  # a front spot only for a gap this narrow (a door), and...
+    gap_front_reach_m: float = 3.0  # ...this near
     beacon_sector_rad: float = 1.5707963267948966  # the paper's 90-degree sector around each observed beacon
     beacon_sector_range_m: float = 5.0  # farther beacons (a lattice's diagonals at 1.41 spacing) mark no sector
     open_sector_rad: float = 1.5  # an empty sector this wide (86 deg) is a large open area: confine to cardinals

@@ -370,7 +370,12 @@ class PureFloor:
                     near_m = self.params.gap_front_gap_m * 0.8 if nav.door else self.params.min_spot_gap_m
                     if report_taken and not nav.door:
                         near_m = self.params.spot_taken_m
-                    if not any(np.hypot(*(spot - q)) < near_m for q in self.xy.values()):
+                    # An explorer sees the beacons in its line of sight, not those behind a wall.
+                    if not any(
+                        np.hypot(*(spot - q)) < near_m
+                        and (not report_taken or geometry.line_of_sight(spot, q, self.walls)[0])
+                        for q in self.xy.values()
+                    ):
                         return self.add(spot, k=k)
                     if not report_taken:
                         return None
