@@ -244,6 +244,7 @@ def gaps(ranges_m: ArrayLike, min_jump_m: float, max_rays: int, known: ArrayLike
     if n < 3:
         return []
     angles = reading_angles(n)
+    real = None if known is None else np.asarray(known, dtype=bool).reshape(-1)
     rise = r - np.roll(r, 1) >= min_jump_m  # reading i is much longer than i - 1
     fall = r - np.roll(r, -1) >= min_jump_m  # reading i is much longer than i + 1
     found = []
@@ -253,7 +254,7 @@ def gaps(ranges_m: ArrayLike, min_jump_m: float, max_rays: int, known: ArrayLike
             continue
         b = min(ends, key=lambda i: (r[(i + 1) % n], i))
         before, after = (a - 1) % n, (b + 1) % n
-        if known is not None and not all(known[(before + i) % n] for i in range((after - before) % n + 1)):
+        if real is not None and not all(real[(before + i) % n] for i in range((after - before) % n + 1)):
             continue
         p = np.array(polar_to_xy(float(r[before]), float(angles[before])))
         q = np.array(polar_to_xy(float(r[after]), float(angles[after])))

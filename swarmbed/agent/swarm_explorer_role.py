@@ -86,8 +86,8 @@ class SwarmRules(ExplorerRules):
         self.reported_s = -math.inf
         self.spot_blocked_by = -1  # the beacon found on the tip of the current perch leg, or -1
         self.spot_reach_s = view.params.swarm.spot_reach_s
-        self.leg_key: tuple | None = None  # the perch leg being flown: (reference, its tip), and since when
-        self.leg_since_s = 0.0
+        self.leg_key: tuple[int, tuple[float, ...]] | None = None  # the perch leg being flown: (reference, its tip)
+        self.leg_since_s = 0.0  # ...and since when
         self.idle_land_s = view.params.swarm.idle_land_s
         self.perch_near_m = view.params.swarm.perch_near_m
         self.idle_since_s: float | None = None

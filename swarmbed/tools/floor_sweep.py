@@ -9,8 +9,9 @@ per-floor tuning. What a sweep reports per floor, sampled every simulated second
   t50_s, t90_s   when that share first reached 50 % and 90 %
   rooms visited  rooms whose rectangle a robot's body was inside at some second
   crashes        the world's crash events, by what was hit
-  landings       explorers that landed after taking off, by the last mode their brain
-                 reported before it started down (what it was doing when it gave up)
+  landings       explorers that landed after taking off, by why: "idle" (its beacon had
+                 no signal for idle_land_s), "failsafe" (no beacon heard), else the last
+                 mode its brain reported before it started down
 
 and over the sweep: median and worst coverage, and how often each room was visited. One
 floor per process with `--jobs` (the cores are independent: nothing is shared).
@@ -37,7 +38,10 @@ from swarmbed.tools.coverage import CoverageMap
 
 PERCHED = int(wire.RobotState.PERCHED)
 BODY_RADIUS_M = 0.25
-LANDING_MODES = ("landing", "down", "landed", "idle")  # the brain's modes on the way down and on the floor
+LANDING_MODES = ("landing", "down", "landed", "idle", "failsafe")  # the brain's modes on the way down and on the floor
+# Modes that name why an explorer went down (agent/swarm_explorer_role.py): no signal from its
+# beacon for idle_land_s, nothing heard from any beacon; otherwise the mode it was in before.
+REASON_MODES = {"idle": "idle (its beacon had no signal)", "failsafe": "failsafe (no beacon heard)"}
 
 
 @dataclass
@@ -92,9 +96,11 @@ def run_floor(
             done = sim.step()
             for k, d in done.decisions.items():
                 if d.telemetry is not None:
-                    mode_now[k] = d.telemetry.mode
-                    if d.telemetry.mode not in LANDING_MODES:
-                        landing_from[k] = d.telemetry.mode  # the last thing it did before any landing
+                    mode = mode_now[k] = d.telemetry.mode
+                    if mode in REASON_MODES:
+                        landing_from[k] = REASON_MODES[mode]
+                    elif mode not in LANDING_MODES:
+                        landing_from[k] = mode  # the last thing it did before any landing
             for ev in done.events:
                 if ev.kind == "crash":
                     crashes[str(ev.detail.get("into", "?"))] += 1

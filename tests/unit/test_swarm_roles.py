@@ -247,3 +247,33 @@ def test_an_explorer_whose_beacons_fall_silent_holds_then_lands_within_a_second(
     i = next(i for i, (t, _, _) in enumerate(modes) if t >= first_landing)
     assert np.all(np.diff(h_ref[i : i + 50]) < 0)  # sinking from there
     assert landed_after_s < 10.0 and world.state[1] == wire.RobotState.LANDED  # on the floor, not crashed
+
+
+def test_an_explorer_that_cannot_reach_its_spot_reports_it_after_spot_reach_s():
+    from swarmbed.agent.explorer_role import M
+    from swarmbed.agent.role_io import RoleOutput
+    from swarmbed.agent.swarm_explorer_role import swarm_explorer
+    from swarmbed.agent.waypoints import Waypoint
+
+    view = scenario.agent_view(HALL, 1)
+    ex = swarm_explorer(view, np.random.default_rng(1))
+    rules = ex.rules
+    ex.ref, ex.mode = 0, M.WAYPOINT
+    ex.waypoints.waypoints = (Waypoint((2.0, 0.0, 0.0)), Waypoint((4.0, 0.0, 1.934), perch=True, final=True))
+    ex.waypoints.leg_b = np.array([4.0, 0.0, 1.934])
+    reach_s = HALL.agent.swarm.spot_reach_s
+
+    def report_at(t_s):
+        out = RoleOutput(mode="waypoint")
+        rules._report_taken_spot(ex, sense(1, round(t_s / 0.02), altitude=1.0, flags=0), out)
+        return [p for o in out.tx if isinstance(p := pk.decode(o.payload), pk.SpotTaken)]
+
+    assert report_at(10.0) == []  # the leg is new: it starts counting
+    assert report_at(10.0 + reach_s - 2.0) == []
+    # Out of reach for spot_reach_s, then blocked for one report period: the guide hears which spot.
+    assert report_at(10.0 + reach_s + 0.5) == []
+    (report,) = report_at(10.0 + reach_s + 1.6)
+    assert report.direction_rad == pytest.approx(0.0, abs=0.01)
+    # A new leg (the guide offered another spot) starts the count again.
+    ex.waypoints.waypoints = (Waypoint((0.0, 3.0, 1.934), perch=True, final=True),)
+    assert report_at(10.0 + reach_s + 3.0) == []
