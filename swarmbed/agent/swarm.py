@@ -439,17 +439,22 @@ class BeaconLogic:
     ) -> tuple[sectors.Expansion | None, float | None]:
         """No sector to expand into: the first door (`sectors.gaps`) with an uncovered spot by it, or none.
 
-        Ours, beyond the paper's mapping function. A door seen nearly square on
-        (`door_incidence_rad`) is flown through: the spot lies on the line through the
-        doorway's middle, `beacon_spacing_m` out where the space behind allows (a wall margin
-        short of the far reading), at least `gap_enter_m` past the doorway, so that the
-        beacon perching there does not hang in it. A door seen at a slant is too narrow
-        from here for a robot flying straight at it: the spot offered is in front of it,
-        `gap_front_m` back from its middle along its normal, which only has to keep
-        `gap_front_gap_m` from other beacons; the beacon that perches there sees the door
-        square on and sends the next explorer through. A door `explored` already (a
-        neighbour redeployed that way, an explorer found the spot taken or out of reach)
-        is not offered again, nor a spot another beacon covers.
+        Ours, beyond the paper's mapping function. Each door offers two spots, in turn:
+
+          - through it, seen within `door_incidence_rad` of square on and at least
+            `min_opening_m` wide across the line of flight: on the line through the
+            doorway's middle, `beacon_spacing_m` out where the space behind allows (a wall
+            margin short of the far reading) and at least `gap_enter_m` inside, square to
+            the wall, so that the beacon perching there does not hang in the doorway. Only
+            the beacons beyond the door's wall keep it from a beacon: those this side do not
+            see behind it;
+          - in front of it, within `gap_front_reach_m`: `gap_front_m` back from its middle
+            along its normal, at least `gap_front_gap_m` from any beacon (NAV_DOOR); the
+            beacon that perches there sees the door square on and sends the next explorer
+            through.
+
+        A door `explored` already (a neighbour redeployed that way) is not offered, nor a
+        spot an explorer found taken or out of reach (`closed_doors_rad`).
         """
         p = self.params
         known = None
@@ -460,34 +465,39 @@ class BeaconLogic:
                 continue
             if labels[int(round(gap.direction_rad / sectors.CELL_RAD)) % sectors.CELLS] == sectors.EXPLORED:
                 continue
-            (mx, my), (nx, ny) = gap.middle_xy_m, gap.normal_xy
-            fx, fy = mx - p.gap_front_m * nx, my - p.gap_front_m * ny  # in front of the door
-            front = gap.incidence_rad > p.door_incidence_rad and math.hypot(fx, fy) >= p.gap_front_gap_m
-            if front and (gap.width_m > p.gap_max_door_m or gap.near_m > p.gap_front_reach_m):
-                continue  # wider than a door (open space, where sectors expand), or too far to be sure of
-            if front:
-                x, y, s = fx, fy, math.hypot(fx, fy)
-                if sectors.range_towards(ranges, sectors.bearing_of(x, y)) < s + p.gap_front_gap_m / 2:
+            for (x, y), front in self._door_spots(gap, ranges):
+                direction = sectors.bearing_of(x, y)
+                if any(sectors.angular_distance(direction, c) <= SAME_DIRECTION_RAD for c in self.closed_doors_rad):
                     continue
-                gap_m, others = p.gap_front_gap_m, beacons_xy
-            else:  # square on, or this beacon is in front of it already
-                if gap.width_m < p.min_opening_m:
-                    continue
-                room_m = gap.far_m - p.wall_margin_m
-                s = max(min(p.beacon_spacing_m, room_m), gap.near_m + p.gap_enter_m)
-                if s > room_m or s < p.min_spot_gap_m:
-                    continue
-                x, y = sectors.polar_to_xy(s, gap.direction_rad)
-                # Beacons this side of the door's wall do not see behind it: only those beyond count.
-                gap_m = p.min_spot_gap_m
-                others = [(bx, by) for bx, by in beacons_xy if (bx - mx) * nx + (by - my) * ny > 0]
-            direction = sectors.bearing_of(x, y)
-            if any(sectors.angular_distance(direction, c) <= SAME_DIRECTION_RAD for c in self.closed_doors_rad):
-                continue
-            if all(math.hypot(x - bx, y - by) >= gap_m for bx, by in others):
-                self.through_gap, self.door_front = True, front
-                return sectors.Expansion(direction, sectors.Sector(direction, 0.0), cardinal=False), s
+                (mx, my), (nx, ny) = gap.middle_xy_m, gap.normal_xy
+                others = beacons_xy if front else [b for b in beacons_xy if (b[0] - mx) * nx + (b[1] - my) * ny > 0]
+                keep_m = p.gap_front_gap_m if front else p.min_spot_gap_m
+                if all(math.hypot(x - bx, y - by) >= keep_m for bx, by in others):
+                    self.through_gap, self.door_front = True, front
+                    return sectors.Expansion(direction, sectors.Sector(direction, 0.0), cardinal=False), math.hypot(x, y)
         return None, None
+
+    def _door_spots(self, gap: sectors.Gap, ranges: np.ndarray) -> list[tuple[tuple[float, float], bool]]:
+        """The spots `_gap_expansion` may offer by one door, best first: ((x, y), in front of it)."""
+        p = self.params
+        out: list[tuple[tuple[float, float], bool]] = []
+        cos_in = math.cos(gap.incidence_rad)
+        if gap.incidence_rad <= p.door_incidence_rad and gap.width_m >= p.min_opening_m:
+            room_m = gap.far_m - p.wall_margin_m
+            s = max(min(p.beacon_spacing_m, room_m), gap.near_m + p.gap_enter_m / max(cos_in, 1e-3))
+            if p.min_spot_gap_m <= s <= room_m:
+                out.append((sectors.polar_to_xy(s, gap.direction_rad), False))
+        (mx, my), (nx, ny) = gap.middle_xy_m, gap.normal_xy
+        fx, fy = mx - p.gap_front_m * nx, my - p.gap_front_m * ny
+        f = math.hypot(fx, fy)
+        if (
+            gap.near_m <= p.gap_front_reach_m
+            and gap.width_m <= p.gap_max_door_m
+            and f >= p.gap_front_gap_m
+            and sectors.range_towards(ranges, sectors.bearing_of(fx, fy)) >= f + p.gap_front_gap_m / 2
+        ):
+            out.append(((fx, fy), True))
+        return out
 
     def _nav_signal(self, sense: wire.Sense) -> NavSignal:
         if self.expansion is not None:

@@ -121,8 +121,8 @@ class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/
     # offers a spot by a gap in a wall: a run of at most gap_max_rays readings gap_jump_m longer
     # than the jambs either side. Seen within door_incidence_rad of square on and at least
     # min_opening_m across the line of flight (an upper bound: a robot is 0.5 m across), the
-    # spot is through it, at least gap_enter_m past the doorway; seen at a slant, the spot is
-    # gap_front_m in front of it, at least gap_front_gap_m from any beacon.
+    # spot is through it, at least gap_enter_m inside; else (a slant, a shallow room) the spot
+    # is gap_front_m in front of it, at least gap_front_gap_m from any beacon.
     gap_jump_m: float = 1.0
     gap_max_rays: int = 4
     min_opening_m: float = 0.7
@@ -130,8 +130,8 @@ class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/
     gap_enter_m: float = 0.9
     gap_front_m: float = 1.0
     gap_front_gap_m: float = 1.2
-    gap_max_door_m: float = 2.0  # a front spot only for a gap this narrow (a door), and...
-    gap_front_reach_m: float = 3.0  # ...this near
+    gap_front_reach_m: float = 3.0  # a spot in front of a door only for a door this near...
+    gap_max_door_m: float = 2.0  # ...and this narrow (wider gaps are open space, where sectors expand)
     beacon_sector_rad: float = 1.5707963267948966  # the paper's 90-degree sector around each observed beacon
     beacon_sector_range_m: float = 5.0  # farther beacons (a lattice's diagonals at 1.41 spacing) mark no sector
     open_sector_rad: float = 1.5  # an empty sector this wide (86 deg) is a large open area: confine to cardinals
