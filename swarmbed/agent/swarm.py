@@ -465,16 +465,25 @@ class BeaconLogic:
                 continue
             if labels[int(round(gap.direction_rad / sectors.CELL_RAD)) % sectors.CELLS] == sectors.EXPLORED:
                 continue
+            (mx, my), (nx, ny) = gap.middle_xy_m, gap.normal_xy
+            # Beacons this side of the door's wall do not see behind it: only those beyond count.
+            beyond = [b for b in beacons_xy if (b[0] - mx) * nx + (b[1] - my) * ny > 0]
+            # One of them near the door: the space behind is being explored from elsewhere, so
+            # nobody need perch in front of this door to send explorers through.
+            attended = any(math.hypot(bx - mx, by - my) <= p.beacon_spacing_m for bx, by in beyond)
             for (x, y), front in self._door_spots(gap, ranges):
                 direction = sectors.bearing_of(x, y)
                 if any(sectors.angular_distance(direction, c) <= SAME_DIRECTION_RAD for c in self.closed_doors_rad):
                     continue
-                (mx, my), (nx, ny) = gap.middle_xy_m, gap.normal_xy
-                others = beacons_xy if front else [b for b in beacons_xy if (b[0] - mx) * nx + (b[1] - my) * ny > 0]
+                if front and attended:
+                    continue
+                others = beacons_xy if front else beyond
                 keep_m = p.gap_front_gap_m if front else p.min_spot_gap_m
                 if all(math.hypot(x - bx, y - by) >= keep_m for bx, by in others):
                     self.through_gap, self.door_front = True, front
-                    return sectors.Expansion(direction, sectors.Sector(direction, 0.0), cardinal=False), math.hypot(x, y)
+                    return sectors.Expansion(direction, sectors.Sector(direction, 0.0), cardinal=False), math.hypot(
+                        x, y
+                    )
         return None, None
 
     def _door_spots(self, gap: sectors.Gap, ranges: np.ndarray) -> list[tuple[tuple[float, float], bool]]:

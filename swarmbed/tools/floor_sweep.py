@@ -24,7 +24,7 @@ import math
 import statistics
 import time
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -199,30 +199,38 @@ def sweep(
     size_m=floorplan.DEFAULT_SIZE_M,
     jobs: int = 1,
     progress: bool = True,
-    plots: Path | None = None,
+    out: Path | None = None,
 ) -> list[FloorResult]:
-    """`run_floor` on each seed, `jobs` at once; with `plots`, each floor's end drawn there as floor-SEED.png."""
-    todo = [(s, robots, duration_s, size_m, None if plots is None else plots / f"floor-{s}.png") for s in seeds]
+    """`run_floor` on each seed, `jobs` at once, in seed order.
+
+    With `out`, each floor is kept there the moment it ends (floor-SEED.json, and its end
+    drawn as floor-SEED.png): a sweep stopped after hours keeps every floor it finished.
+    """
+    todo = [(s, robots, duration_s, size_m, None if out is None else out / f"floor-{s}.png") for s in seeds]
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(todo), unit="floor", desc=f"{len(todo)} floors, {robots} robots, {duration_s:g} s")
-    out = []
+
+    def done(res: FloorResult) -> FloorResult:
+        if out is not None:
+            (out / f"floor-{res.seed}.json").write_text(json.dumps(asdict(res), indent=1))
+        if bar:
+            bar.update(1)
+            bar.set_postfix_str(f"seed {res.seed}: coverage {res.coverage:.2f}")
+        return res
+
     if jobs <= 1:
-        for job in todo:
-            out.append(_run_one(job))
-            if bar:
-                bar.update(1)
+        results = [done(_run_one(job)) for job in todo]
     else:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
-            for res in pool.map(_run_one, todo):
-                out.append(res)
-                if bar:
-                    bar.update(1)
+            futures = [pool.submit(_run_one, job) for job in todo]
+            results = [done(f.result()) for f in as_completed(futures)]
     if bar:
         bar.close()
-    return out
+    order = [int(v) for v in seeds]
+    return sorted(results, key=lambda r: order.index(r.seed))
 
 
 def summarise(results: list[FloorResult]) -> dict:
@@ -328,12 +336,12 @@ def run(args) -> int:
     floorplan.generate(seeds[0], size).to_toml(args.robots, args.duration)  # bad --robots: said before any work
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    results = sweep(seeds, args.robots, args.duration, size, args.jobs, plots=out)
+    results = sweep(seeds, args.robots, args.duration, size, args.jobs, out=out)
     total = summarise(results)
     (out / "sweep.json").write_text(json.dumps({"summary": total, "floors": [asdict(r) for r in results]}, indent=1))
     md = table(results, total)
     (out / "sweep.md").write_text(md + "\n")
     plot(results, out / "coverage.png")
     print(md)
-    print(f"→ {out}/sweep.json, sweep.md, coverage.png, floor-SEED.png (each floor at its end)")
+    print(f"→ {out}/sweep.json, sweep.md, coverage.png; floor-SEED.json and .png, each floor at its end")
     return 0

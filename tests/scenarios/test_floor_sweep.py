@@ -49,5 +49,8 @@ def test_the_sweep_verb_writes_its_table_json_and_plot(tmp_path, capsys):
     data = json.loads((out / "sweep.json").read_text())
     assert data["summary"]["floors"] == 1 and data["floors"][0]["seed"] == 2
     assert (out / "coverage.png").stat().st_size > 5_000
+    # each floor kept as it ended: its result, and its end drawn over the plan
+    assert json.loads((out / "floor-2.json").read_text()) == data["floors"][0]
+    assert (out / "floor-2.png").stat().st_size > 10_000
     assert "| 2 |" in (out / "sweep.md").read_text() and "median coverage" in capsys.readouterr().out
     assert main(["scenario", "sweep", "office", "--seeds", "x", "--out", str(out)]) == 2
