@@ -12,11 +12,14 @@ import pytest
 
 from swarmbed.agent import packets as pk
 from swarmbed.agent.beacon_role import BeaconRole
+from swarmbed.agent.explorer_role import M
 from swarmbed.agent.hop_counts import FLAG_BASE, FLAG_EDGE, FLAG_LEAVING, HopPacket
+from swarmbed.agent.role_io import Heard, RoleOutput
 from swarmbed.agent.runner import Runner
-from swarmbed.agent.swarm import ExplorerNavigation
+from swarmbed.agent.swarm import EXPAND, ExplorerNavigation, NavSignal
 from swarmbed.agent.swarm_beacon_role import SwarmBeaconRole
-from swarmbed.agent.swarm_explorer_role import SwarmRules
+from swarmbed.agent.swarm_explorer_role import SwarmRules, swarm_explorer
+from swarmbed.agent.waypoints import Waypoint
 from swarmbed.core import scenario, wire
 from swarmbed.tools.inprocess import Lockstep
 from swarmbed.world.world import World
@@ -250,11 +253,6 @@ def test_an_explorer_whose_beacons_fall_silent_holds_then_lands_within_a_second(
 
 
 def test_an_explorer_that_cannot_reach_its_spot_reports_it_after_spot_reach_s():
-    from swarmbed.agent.explorer_role import M
-    from swarmbed.agent.role_io import RoleOutput
-    from swarmbed.agent.swarm_explorer_role import swarm_explorer
-    from swarmbed.agent.waypoints import Waypoint
-
     view = scenario.agent_view(HALL, 1)
     ex = swarm_explorer(view, np.random.default_rng(1))
     rules = ex.rules
@@ -277,3 +275,15 @@ def test_an_explorer_that_cannot_reach_its_spot_reports_it_after_spot_reach_s():
     # A new leg (the guide offered another spot) starts the count again.
     ex.waypoints.waypoints = (Waypoint((0.0, 3.0, 1.934), perch=True, final=True),)
     assert report_at(10.0 + reach_s + 3.0) == []
+
+
+def test_a_spot_in_front_of_a_door_goes_out_flagged_so_it_may_neighbour_a_beacon():
+    d = (1.0, -0.5, 0.0)
+    assert NavSignal(EXPAND, d).as_nav() == (d, pk.NAV_PERCH)
+    assert NavSignal(EXPAND, d, door=True).as_nav() == (d, pk.NAV_PERCH | pk.NAV_DOOR)
+    role = BeaconRole(5, wire.Role.BEACON, HALL.agent, lambda sense: NavSignal(EXPAND, d, door=True).as_nav())
+    explorer = (9, 2.0, 0.5, -0.3)
+    out = role.step(perched(5, 3, [explorer]), [Heard(9, int(wire.Medium.RADIO), 2, pk.NavRequest())])
+    ((_o, info),) = [(o, p) for o in out.tx if isinstance(p := pk.decode(o.payload), pk.NavInfo)]
+    assert info.valid and info.perch and info.flags & pk.NAV_DOOR
+    assert info.nav_m == pytest.approx(d, abs=0.01)
