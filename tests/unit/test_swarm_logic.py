@@ -626,3 +626,30 @@ def test_a_room_behind_a_narrow_door_at_a_slant_gets_a_beacon(door_x0_m):
     assert all(y > y0 + 0.5 for _x, y in inside)  # not hanging in the doorway
     # The paper's mapping function alone never sees the door: the corridor fills and stops.
     assert deployed(dataclasses.replace(P, gap_max_rays=0)) == []
+
+
+def generated_floor_network(seed, params=P, explorers=39):
+    """The beacons of generated floor `seed` (swarmbed scenario generate office), placed by explorers from the base."""
+    from swarmbed.core import scenario
+    from swarmbed.tools import floorplan
+
+    f = floorplan.generate(seed)
+    w, h = f.size_m
+    floor = PureFloor([*f.walls, *box(0, 0, w, h)], base_xy=f.base_xy_m, params=params)
+    floor.run(2.0)
+    floor.deploy(explorers, report_taken=True)
+    xy = floor.beacons_xy()
+    room = scenario.loads(f.to_toml(explorers + 1), f.name).room
+    rooms = sum(any(x0 < x < x1 and y0 < y < y1 for x, y in xy) for x0, y0, x1, y1 in (r.rect for r in f.rooms))
+    return coverage.coverage_fraction(room, xy, radius_m=3.0), rooms, len(f.rooms)
+
+
+def test_on_generated_floors_the_beacons_find_the_rooms_behind_their_doors():
+    """Four floors nobody tuned for, every parameter at its default: the network reaches behind
+    the doors. Without doors (the paper's mapping function alone) it reaches fewer than half
+    of the rooms: the beacons hang where the sectors can see, and a door at a slant is none."""
+    with_doors = [generated_floor_network(seed) for seed in (1, 2, 3, 4)]
+    assert all(cov >= 0.85 for cov, _r, _n in with_doors), with_doors
+    assert sum(r for _c, r, _n in with_doors) >= 0.8 * sum(n for _c, _r, n in with_doors), with_doors
+    without = [generated_floor_network(seed, dataclasses.replace(P, gap_max_rays=0)) for seed in (1, 2, 3, 4)]
+    assert sum(r for _c, r, _n in without) < 0.5 * sum(n for _c, _r, n in without), without
