@@ -481,9 +481,8 @@ class BeaconLogic:
                 keep_m = p.gap_front_gap_m if front else p.min_spot_gap_m
                 if all(math.hypot(x - bx, y - by) >= keep_m for bx, by in others):
                     self.through_gap, self.door_front = True, front
-                    return sectors.Expansion(direction, sectors.Sector(direction, 0.0), cardinal=False), math.hypot(
-                        x, y
-                    )
+                    spot = sectors.Expansion(direction, sectors.Sector(direction, 0.0), cardinal=False)
+                    return spot, math.hypot(x, y)
         return None, None
 
     def _door_spots(self, gap: sectors.Gap, ranges: np.ndarray) -> list[tuple[tuple[float, float], bool]]:
