@@ -35,13 +35,10 @@ from swarmbed.core.errors import UserError
 from swarmbed.core.scenario import TICK_HZ
 from swarmbed.tools import floorplan
 from swarmbed.tools.coverage import CoverageMap
+from swarmbed.tools.summary import LANDING_MODES, landing_reason
 
 PERCHED = int(wire.RobotState.PERCHED)
 BODY_RADIUS_M = 0.25
-LANDING_MODES = ("landing", "down", "landed", "idle", "failsafe")  # the brain's modes on the way down and on the floor
-# Modes that name why an explorer went down (agent/swarm_explorer_role.py): no signal from its
-# beacon for idle_land_s, nothing heard from any beacon; otherwise the mode it was in before.
-REASON_MODES = {"idle": "idle (its beacon had no signal)", "failsafe": "failsafe (no beacon heard)"}
 
 
 @dataclass
@@ -97,10 +94,9 @@ def run_floor(
             for k, d in done.decisions.items():
                 if d.telemetry is not None:
                     mode = mode_now[k] = d.telemetry.mode
-                    if mode in REASON_MODES:
-                        landing_from[k] = REASON_MODES[mode]
-                    elif mode not in LANDING_MODES:
-                        landing_from[k] = mode  # the last thing it did before any landing
+                    reason = landing_reason(landing_from.get(k), mode)
+                    if reason is not None:
+                        landing_from[k] = reason
             for ev in done.events:
                 if ev.kind == "crash":
                     crashes[str(ev.detail.get("into", "?"))] += 1

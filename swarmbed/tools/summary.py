@@ -6,7 +6,8 @@ the word of the launcher. The same function judges a run however it was started
 (local processes or containers). Faults come from the log's "fault" events, robots
 lost and restarted from `robot_lost` and `rejoined`, holes refilled from `perched`,
 robots whose controller failed from `controller_failed` (`fault_report`); the launcher's
-own account of what it did is kept beside it, as `fault_actions`.
+own account of what it did is kept beside it, as `fault_actions`. Explorers that landed,
+by why (`landings_by_reason`), from `landed` and the modes their brains reported.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ from __future__ import annotations
 import json
 import logging
 import math
+from collections import Counter
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +26,32 @@ from swarmbed.core.scenario import Scenario
 from swarmbed.tools.rundir import RunDir
 
 log = logging.getLogger(__name__)
+
+# The brain's modes on the way down and on the floor; of them, those that say why it went
+# down (agent/swarm_explorer_role.py): no signal from its beacon for idle_land_s, nothing
+# heard from any beacon. Any other landing is named by the mode it was in before.
+LANDING_MODES = ("landing", "down", "landed", "idle", "failsafe")
+REASON_MODES = {"idle": "idle (its beacon had no signal)", "failsafe": "failsafe (no beacon heard)"}
+
+
+def landing_reason(reason: str | None, mode: str) -> str | None:
+    """The reason a robot would land for, after one more telemetry `mode` (fold it over a robot's modes)."""
+    if mode in REASON_MODES:
+        return REASON_MODES[mode]
+    return reason if mode in LANDING_MODES else mode
+
+
+def landings_by_reason(events: Iterable, modes_of) -> dict[str, int]:
+    """Every `landed` event's robots by why they landed; `modes_of(k, tick)`: robot k's modes up to tick."""
+    out: Counter[str] = Counter()
+    for e in events:
+        if e.kind == "landed":
+            for k in e.robots:
+                reason = None
+                for mode in modes_of(k, e.tick):
+                    reason = landing_reason(reason, mode)
+                out[reason or "unknown"] += 1
+    return dict(sorted(out.items()))
 
 
 def _robot_outcomes(run, scenario: Scenario) -> dict:
@@ -286,6 +315,12 @@ def write_summary(
             run = read_run(rd.mcap)
             success, checks, metrics = judge(run, scenario)
             report = fault_report(run, scenario)
+
+            def modes_of(k: int, tick: int) -> list[str]:
+                t = run.telemetry.get(k)
+                return [] if t is None else t.mode[: int(np.searchsorted(t.tick, tick, side="right"))]
+
+            summary["landings_by_reason"] = landings_by_reason(run.events, modes_of)
             if run.truncated:
                 summary["log_warnings"] = run.warnings
             if not world.get("ticks") and len(run.clock_tick):

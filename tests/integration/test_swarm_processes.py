@@ -51,6 +51,9 @@ def test_hall_with_four_robots_deploys_beacons_through_the_real_processes(tmp_pa
     perched = sorted(int(k) for k, v in robots.items() if v["state"] == "perched")
     assert len(perched) >= 2, robots  # launched at 1 s and 11 s (hall: 10 s apart), each ~10 s to its spot
     assert summary["metrics"]["crashed"] == 0
+    # every landing named, from the log: none of the three explorers had a reason to land yet
+    landings = summary["landings_by_reason"]
+    assert isinstance(landings, dict) and sum(landings.values()) <= 3 - len(perched), landings
 
     log = mcap_read.read_run(out / "run.mcap")
     # A beacon that perched computed its forwards count from what it heard: 2 next to the base.
