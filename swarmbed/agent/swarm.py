@@ -209,6 +209,7 @@ class BeaconLogic:
         self._demand_held: tuple[int, float] | None = None  # (demand count, since when)
         self._leave_at_s: float | None = None
         self._recent: dict[int, tuple[wire.IrDetection, int]] = {}  # robot id -> (latest detection, tick)
+        self._first_tick: int | None = None  # the first frame it labelled from
 
     # -- one tick ----------------------------------------------------------------------
 
@@ -279,6 +280,13 @@ class BeaconLogic:
         # The shared IR channel shows a crowd's robots only every few cycles: a robot seen
         # within MASK_MEMORY_TICKS still explains the readings it shortens (it has not gone).
         self._recent.update({d.emitter_id: (d, sense.tick) for d in sense.detections})
+        if self._first_tick is None:
+            self._first_tick = sense.tick
+        if sense.tick - self._first_tick < MASK_MEMORY_TICKS:
+            # Not every robot nearby has been seen yet: a body read now would be taken for a
+            # wall, and kept as the last unhidden reading of its direction for good (the
+            # base's own waiting cluster, read at its first frame, walled it in).
+            return
         ranges = readings_of(sense)
         if ranges is None:
             self._window = None  # a failed sensor: claim no empty space until it is back

@@ -588,17 +588,19 @@ def test_a_hole_is_refilled_beyond_the_lost_robot_unless_a_wall_is_near_behind_i
 
 
 def test_a_robot_seen_a_few_cycles_ago_still_explains_the_reading_it_shortens():
-    # The shared IR channel shows a crowd's robots every few cycles: robot 7, seen at tick 3
-    # 1 m ahead, still hides the wall on ray 0 at the sample of tick 5 where it is not seen.
+    # The shared IR channel shows a crowd's robots every few cycles: robot 7, seen at tick 13
+    # 1 m ahead, still hides the wall on ray 0 at the sample of tick 15 where it is not seen.
+    # (A beacon samples from MASK_MEMORY_TICKS after its first frame, when it has seen its crowd.)
     logic = BeaconLogic(9, P)
     open_ranges = (3.0,) * 8
     blocked = (0.75,) + (3.0,) * 7
     logic.step(sense(0, proximity=open_ranges), [])
-    logic.step(sense(3, proximity=blocked, detections=[det(7, 1.0, 0.0)]), [])
-    logic.step(sense(5, proximity=blocked), [])
+    logic.step(sense(10, proximity=open_ranges), [])
+    logic.step(sense(13, proximity=blocked, detections=[det(7, 1.0, 0.0)]), [])
+    logic.step(sense(15, proximity=blocked), [])
     assert logic._window[1][0] == -np.inf  # explained: never the window's maximum
-    # ...but not for ever: at tick 20 (17 ticks on) the short reading is a wall
-    logic.step(sense(20, proximity=blocked), [])
+    # ...but not for ever: at tick 30 (17 ticks on) the short reading is a wall
+    logic.step(sense(30, proximity=blocked), [])
     assert logic._window[2][0] == pytest.approx(0.75)  # the third sample taken
 
 
@@ -653,3 +655,17 @@ def test_on_generated_floors_the_beacons_find_the_rooms_behind_their_doors():
     assert sum(r for _c, r, _n in with_doors) >= 0.8 * sum(n for _c, _r, n in with_doors), with_doors
     without = [generated_floor_network(seed, dataclasses.replace(P, gap_max_rays=0)) for seed in (1, 2, 3, 4)]
     assert sum(r for _c, r, _n in without) < 0.5 * sum(n for _c, _r, n in without), without
+
+
+def test_a_robot_read_at_the_first_frame_before_it_was_seen_is_no_wall_for_good():
+    """The base's first frame reads its own waiting cluster before any IR detection has come
+    in (a crowd shows each robot only every few cycles): that reading must not be kept as the
+    last unhidden one of its direction, or the base is walled in by its own explorers."""
+    scan = [8.0] * 32
+    scan[1] = 0.7  # a waiting explorer's body, 0.95 m away at the reading's direction
+    logic = BeaconLogic(0, P, is_base=True)
+    for tick in range(0, 200):
+        seen = [det(5, 0.95, 2 * math.pi / 32)] if tick and tick % 4 == 0 else []  # seen 1 cycle in 4
+        logic.step(sense(tick, detections=seen, scanner=scan, altitude_m=0.0, flags=0), [])
+    assert logic.smoothed_ranges()[1] == pytest.approx(8.0)  # hidden behind a robot: as far as the sensor reaches
+    assert logic.smoothed_ranges()[2] == pytest.approx(8.0)
