@@ -302,7 +302,7 @@ class SwarmRules(ExplorerRules):
         info = ex.fresh_info(ex.ref, sense.tick)
         door = info is not None and bool(info.flags & pk.NAV_DOOR)
         sw = self.params.swarm
-        radius_m = sw.gap_front_gap_m * 0.8 if door else sw.spot_taken_m  # a door's spot may neighbour a beacon
+        radius_m = sw.door_spot_taken_m if door else sw.spot_taken_m  # a door's spot may neighbour a beacon
         return self.swarm.beacon_near(sense, tip_e, radius_m, exclude=(ex.ref,))
 
 

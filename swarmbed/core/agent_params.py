@@ -156,6 +156,11 @@ class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/
     refill_holes: bool = True  # false: a lost neighbour's place is just empty space again (to compare)
     redeploy: bool = True  # false: covered beacons stay (to compare a scenario with and without redeployment)
 
+    @property
+    def door_spot_taken_m(self) -> float:
+        """A spot in front of a door (NAV_DOOR) is taken by a beacon this close: less than the spacing it may keep."""
+        return 0.8 * self.gap_front_gap_m
+
     def __post_init__(self) -> None:
         if self.rh_max < 1 or self.fwd_max < 1:
             raise ValueError(f"rh_max = {self.rh_max}, fwd_max = {self.fwd_max}: hop counts start at 1, expected >= 1")

@@ -367,7 +367,7 @@ class PureFloor:
                 nav = self.logic[at].nav
                 if nav.kind == EXPAND:
                     spot = self.xy[at] + np.array(nav.d_m[:2])
-                    near_m = self.params.gap_front_gap_m * 0.8 if nav.door else self.params.min_spot_gap_m
+                    near_m = self.params.door_spot_taken_m if nav.door else self.params.min_spot_gap_m
                     if report_taken and not nav.door:
                         near_m = self.params.spot_taken_m
                     # An explorer sees the beacons in its line of sight, not those behind a wall.
