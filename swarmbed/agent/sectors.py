@@ -48,6 +48,12 @@ TWO_PI = 2 * math.pi
 CARDINALS_RAD = (0.0, math.pi / 2, math.pi, 3 * math.pi / 2)  # nose, right, tail, left: clockwise order
 
 _CENTRES = np.arange(CELLS) * CELL_RAD
+# A wall point this near a line lies on it (the scanner's 2 cm noise, the window's maximum, a bearing's error).
+ON_LINE_M = 0.12
+ON_LINE_PER_M = 0.03
+# A reading this short is no jamb: a body beside the sensor (a dead robot still hanging 0.5 m
+# away reads 0.3 m; it emits no IR, so nothing masks it), not a wall with a door in it.
+MIN_JAMB_M = 0.4
 
 
 @dataclass(frozen=True)
@@ -195,14 +201,17 @@ def choose_expansion(
     depth a spot needs. Where a sector's own candidates are vetoed, the mid-angles of its
     deep parts are tried next, clockwise: a sector that is shallow in the middle may open
     onto a room through a door at its side, and its mid-angle alone would miss it. Not in
-    a large open sector, which keeps to the cardinal directions.
+    a large open sector, which keeps to the cardinal directions, unless none of them lies
+    inside it (a junction seen from its corner).
     """
     deep = empty_sectors(deep_labels) if deep_labels is not None else []
     for sector in empty_sectors(labels):
         if sector.width_rad + 1e-9 < min_sector_rad:
             continue
         tried = candidate_directions(sector, open_sector_rad, cardinal_clear_rad)
-        if sector.width_rad < open_sector_rad:  # open areas stay on the cardinals: the square lattice
+        # Open areas stay on the cardinals (the square lattice), unless none lies inside: then
+        # the open sector is a junction seen from its corner (a corridor on, another to the side).
+        if sector.width_rad < open_sector_rad or not any(cardinal for _d, cardinal in tried):
             tried += [(d.mid_rad, False) for d in deep if not d.full and sector.contains(d.mid_rad)]
         for direction, cardinal in tried:
             if accept is None or accept(direction):
@@ -229,56 +238,102 @@ class Gap:
         return math.acos(max(-1.0, min(1.0, c)))
 
 
-def gaps(ranges_m: ArrayLike, min_jump_m: float, max_rays: int, known: ArrayLike | None = None) -> list[Gap]:
-    """Doors: a rise in depth of at least `min_jump_m`, then a fall of as much within `max_rays` readings.
+def gaps(
+    ranges_m: ArrayLike,
+    min_jump_m: float,
+    max_rays: int,
+    known: ArrayLike | None = None,
+    reach_m: float | None = None,
+) -> list[Gap]:
+    """Doors: a run of at most `max_rays` readings that pass `min_jump_m` beyond the wall either side.
 
-    The reading before the rise and the one after the fall are the jambs; of the falls
-    within reach, the one onto the shortest reading (a wall, not the room's far corner seen
-    through the door). The doorway's middle is halfway between the jambs' wall points, its
-    width the distance between them across the line from here to that middle. Clockwise
-    from the nose, by the rise. With `known` (per reading), a gap any of whose readings or
-    jambs is not a reading of the room (a direction hidden behind a robot, filled in) is none.
+    The wall is the line through the two readings either side of the run (the jambs' wall
+    points); the readings just outside them must lie on it too (on one side at least: a door
+    may end at a corner), or the two are on different walls (a room's corner reads deeper
+    than the chord across it). Every reading of the run must cross that line and go on past
+    it by `min_jump_m`. A door seen at a slant passes this where a rise-and-fall of the
+    readings would not: the wall beside it, seen along its length, reads as long as the
+    room behind it. Each jamb lies between its wall point and the nearest crossing of the
+    run: the doorway's middle is taken halfway between those estimates, each halfway
+    between the two; its width, across the line from here to that middle, is the wall
+    points' (an upper bound). Clockwise from the nose, by the
+    first jamb. With `known` (per reading), a gap any of whose readings or jambs is not a
+    reading of the room (a direction hidden behind a robot, filled in) is none; a reading at
+    the sensor's reach (`reach_m`, within 5 %; None: unknown, every reading is a wall) saw no
+    wall, and is no jamb; nor is one under MIN_JAMB_M.
     """
     r = np.nan_to_num(np.asarray(ranges_m, dtype=float).reshape(-1), nan=0.0, posinf=0.0, neginf=0.0)
     n = len(r)
-    if n < 3:
+    if n < 4 or max_rays < 1:
         return []
     angles = reading_angles(n)
-    real = None if known is None else np.asarray(known, dtype=bool).reshape(-1)
-    rise = r - np.roll(r, 1) >= min_jump_m  # reading i is much longer than i - 1
-    fall = r - np.roll(r, -1) >= min_jump_m  # reading i is much longer than i + 1
+    ux, uy = np.cos(angles), -np.sin(angles)  # each reading's unit direction (eq. 2)
+    px, py = r * ux, r * uy  # each reading's wall point
+    real = np.ones(n, dtype=bool) if known is None else np.asarray(known, dtype=bool).reshape(-1)
+    real &= r > 0
+    wall = real & (r < 0.95 * reach_m) if reach_m is not None else real.copy()  # may be a jamb
+    wall &= r >= MIN_JAMB_M
+    idx = np.arange(n)
+    lengths = range(1, min(max_rays, n - 3) + 1)
+    ok = np.zeros((len(lengths) + 1, n), dtype=bool)  # ok[L, i]: jambs i and i + L + 1 make a gap
+    for length in lengths:
+        j = (idx + length + 1) % n
+        run = (idx[:, None] + np.arange(1, length + 1)[None, :]) % n  # (n, L)
+        ex, ey = px[j] - px, py[j] - py  # along the wall, from the first jamb to the second
+        span = np.maximum(np.hypot(ex, ey), 1e-9)
+        denom = ux[run] * ey[:, None] - uy[run] * ex[:, None]
+        safe = np.where(np.abs(denom) < 1e-9, np.nan, denom)
+        cross_m = (px * ey - py * ex)[:, None] / safe  # where each reading of the run crosses the wall line
+        passes = np.all((cross_m > 0) & (r[run] - cross_m >= min_jump_m), axis=1)  # nan: False
+        tol = ON_LINE_M + ON_LINE_PER_M * r
+        before, after = (idx - 1) % n, (j + 1) % n
+        on_before = wall[before] & (np.abs((px[before] - px) * ey - (py[before] - py) * ex) / span <= tol[before])
+        on_after = wall[after] & (np.abs((px[after] - px[j]) * ey - (py[after] - py[j]) * ex) / span <= tol[after])
+        ok[length] = wall & wall[j] & real[run].all(axis=1) & passes & (on_before | on_after)
+    if not ok.any():
+        return []
+    in_gap = [False] * n
+    real_l, wall_l = real.tolist(), wall.tolist()
     found = []
-    for a in np.flatnonzero(rise).tolist():
-        ends = [(a + k) % n for k in range(max_rays) if fall[(a + k) % n]]
-        if not ends:
+    for i in np.flatnonzero(ok.any(axis=0)).tolist():
+        if not wall_l[i] or in_gap[(i + 1) % n]:
             continue
-        b = min(ends, key=lambda i: (r[(i + 1) % n], i))
-        before, after = (a - 1) % n, (b + 1) % n
-        if real is not None and not all(real[(before + i) % n] for i in range((after - before) % n + 1)):
-            continue
-        p = np.array(polar_to_xy(float(r[before]), float(angles[before])))
-        q = np.array(polar_to_xy(float(r[after]), float(angles[after])))
-        mid = (p + q) / 2
-        near = float(np.hypot(*mid))
-        if near < 1e-6:
-            continue
-        u = mid / near
-        across = q - p
-        width = abs(float(across[0] * u[1] - across[1] * u[0]))
-        normal = np.array([-across[1], across[0]]) / max(float(np.hypot(*across)), 1e-9)
-        if normal @ mid < 0:
-            normal = -normal
-        run = r[[(a + i) % n for i in range((b - a) % n + 1)]]
-        found.append(
-            Gap(
-                bearing_of(float(mid[0]), float(mid[1])),
-                near,
-                float(run.min()),
-                width,
-                (float(mid[0]), float(mid[1])),
-                (float(normal[0]), float(normal[1])),
+        for length in lengths:
+            run = [(i + k) % n for k in range(1, length + 1)]
+            if not real_l[run[-1]] or in_gap[run[-1]]:
+                break
+            if not ok[length, i]:
+                continue
+            j = (i + length + 1) % n
+            ex, ey = px[j] - px[i], py[j] - py[i]
+            span = math.hypot(ex, ey)
+            crossing = []
+            for k in (run[0], run[-1]):
+                t = (px[i] * ey - py[i] * ex) / (ux[k] * ey - uy[k] * ex)
+                crossing.append(np.array([t * ux[k], t * uy[k]]))
+            a = (np.array([px[i], py[i]]) + crossing[0]) / 2  # the jambs, as well as the rays can tell
+            b = (crossing[1] + np.array([px[j], py[j]])) / 2
+            mid = (a + b) / 2
+            near = float(np.hypot(*mid))
+            if near < 1e-6:
+                continue
+            u = mid / near
+            normal = np.array([-ey, ex]) / span
+            if normal @ mid < 0:
+                normal = -normal
+            found.append(
+                Gap(
+                    bearing_of(float(mid[0]), float(mid[1])),
+                    near,
+                    float(r[run].min()),
+                    abs(float(ex * u[1] - ey * u[0])),  # between the wall points: an upper bound
+                    (float(mid[0]), float(mid[1])),
+                    (float(normal[0]), float(normal[1])),
+                )
             )
-        )
+            for k in run:
+                in_gap[k] = True
+            break
     return found
 
 

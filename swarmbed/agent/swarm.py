@@ -69,6 +69,7 @@ SEEN_RECENTLY_S = 0.5  # an explorer remembers a beacon's range this long throug
 # IR channel shows each only every ceil(m / 13) cycles; an explorer moves < 0.2 m in 0.2 s,
 # well within ROBOT_MATCH_M of where it was seen.
 MASK_MEMORY_TICKS = 10
+SEEN_THROUGH_MARGIN_M = 0.5  # a beacon seen this near a doorway's jambs may be seen through it (their estimate's error)
 
 
 @dataclass(frozen=True)
@@ -468,7 +469,7 @@ class BeaconLogic:
         known = None
         if self._window is not None:  # a direction never read unhidden is filled in: no jamb, no door
             known = np.isfinite(self._window.max(axis=0)) | np.isfinite(self._clear)
-        for gap in sectors.gaps(ranges, p.gap_jump_m, p.gap_max_rays, known):
+        for gap in sectors.gaps(ranges, p.gap_jump_m, p.gap_max_rays, known, self.range_cap_m):
             if gap.near_m > p.beacon_spacing_m or gap.far_m < gap.near_m + p.gap_jump_m:
                 continue
             if labels[int(round(gap.direction_rad / sectors.CELL_RAD)) % sectors.CELLS] == sectors.EXPLORED:
@@ -476,9 +477,12 @@ class BeaconLogic:
             (mx, my), (nx, ny) = gap.middle_xy_m, gap.normal_xy
             # Beacons this side of the door's wall do not see behind it: only those beyond count.
             beyond = [b for b in beacons_xy if (b[0] - mx) * nx + (b[1] - my) * ny > 0]
-            # One of them near the door: the space behind is being explored from elsewhere, so
-            # nobody need perch in front of this door to send explorers through.
-            attended = any(math.hypot(bx - mx, by - my) <= p.beacon_spacing_m for bx, by in beyond)
+            # One of them near the door and seen through it: the space behind is being explored
+            # from elsewhere, so nobody need perch in front of this door to send explorers
+            # through. (One seen past the end of the door's wall is behind another wall.)
+            attended = any(
+                math.hypot(bx - mx, by - my) <= p.beacon_spacing_m and _seen_through(gap, bx, by) for bx, by in beyond
+            )
             for (x, y), front in self._door_spots(gap, ranges):
                 direction = sectors.bearing_of(x, y)
                 if any(sectors.angular_distance(direction, c) <= SAME_DIRECTION_RAD for c in self.closed_doors_rad):
@@ -561,6 +565,13 @@ class BeaconLogic:
         if self._terminated_since_s is not None:
             return "terminated"
         return "relay"
+
+
+def _seen_through(gap: sectors.Gap, x_m: float, y_m: float) -> bool:
+    """The line of sight to (x_m, y_m), a point beyond the door's wall, crosses that wall in the doorway."""
+    (mx, my), (nx, ny) = gap.middle_xy_m, gap.normal_xy
+    t = (mx * nx + my * ny) / max(x_m * nx + y_m * ny, 1e-9)  # where the line of sight meets the wall line
+    return math.hypot(t * x_m - mx, t * y_m - my) <= gap.width_m / 2 + SEEN_THROUGH_MARGIN_M
 
 
 @dataclass(frozen=True)

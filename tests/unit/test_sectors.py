@@ -193,7 +193,10 @@ def corridor_with_door(door_x0_m, door_w_m, wall_m=1.0, room_depth_m=5.0, other_
 
 def door_gap(ranges, door_x0_m, door_w_m, wall_m=1.0):
     centre = np.array([door_x0_m + door_w_m / 2, wall_m])
-    return min(sectors.gaps(ranges, P.gap_jump_m, P.gap_max_rays), key=lambda g: np.hypot(*(g.middle_xy_m - centre)))
+    return min(
+        sectors.gaps(ranges, P.gap_jump_m, P.gap_max_rays, reach_m=8.0),
+        key=lambda g: np.hypot(*(g.middle_xy_m - centre)),
+    )
 
 
 @pytest.mark.parametrize(("wall_m", "door_x0_m"), [(1.0, 0.5), (1.0, 1.0), (1.5, 1.5)])
@@ -214,6 +217,35 @@ def test_a_door_square_on_is_seen_square_on():
 
 def test_a_wall_without_a_door_has_no_gap_in_it():
     ranges = corridor_with_door(0.0, 0.0)
-    for g in sectors.gaps(ranges, P.gap_jump_m, P.gap_max_rays):
+    for g in sectors.gaps(ranges, P.gap_jump_m, P.gap_max_rays, reach_m=8.0):
         x, y = g.middle_xy_m
         assert not (y > 0.5 and abs(x) < 3.0), g  # along the corridor, perhaps; never in the wall beside
+
+
+def test_a_door_far_to_the_side_is_found_though_the_wall_beside_it_reads_as_long():
+    """A corridor beacon 1.4 m from its wall, a 1.1 m door 1.1-2.2 m behind it (floor 15's room-5):
+    the wall beyond the door, seen along its length, reads 3.5 m, the rays through the door
+    3.8 and 4.4. No rise and fall of a metre there, yet the rays pass a metre beyond the wall."""
+    ranges = corridor_with_door(-2.2, 1.1, wall_m=1.37, room_depth_m=6.6, other_wall_m=0.83)
+    g = door_gap(ranges, -2.2, 1.1, wall_m=1.37)
+    assert np.hypot(*(np.array(g.middle_xy_m) - (-1.65, 1.37))) < 0.4, g
+    assert g.normal_xy == pytest.approx((0.0, 1.0), abs=0.1)
+
+
+def test_a_rooms_corner_is_no_door():
+    """Seen from inside a room, its corner reads deeper than the chord across it: no gap there."""
+    for x_m, y_m in [(1.5, 1.5), (1.0, 3.0), (2.5, 2.0)]:
+        ranges = []
+        for a in sectors.reading_angles(32):
+            dx, dy = math.cos(a), -math.sin(a)
+            hits = [
+                t
+                for t in (
+                    (4.0 - x_m) / dx if dx > 1e-9 else math.inf,
+                    -x_m / dx if dx < -1e-9 else math.inf,
+                    (4.0 - y_m) / dy if dy > 1e-9 else math.inf,
+                    -y_m / dy if dy < -1e-9 else math.inf,
+                )
+            ]
+            ranges.append(min(hits))
+        assert sectors.gaps(ranges, P.gap_jump_m, P.gap_max_rays, reach_m=8.0) == [], (x_m, y_m)
