@@ -249,3 +249,23 @@ def test_a_rooms_corner_is_no_door():
             ]
             ranges.append(min(hits))
         assert sectors.gaps(ranges, P.gap_jump_m, P.gap_max_rays, reach_m=8.0) == [], (x_m, y_m)
+
+
+def test_a_junction_seen_from_its_corner_is_expanded_into_along_one_of_its_corridors():
+    """Floor 8's beacon 9, at the corner where a cross corridor leaves the main one: one open
+    sector from the corridor ahead (its nose) round to the cross corridor (its right), with
+    neither cardinal direction well inside it, and the corner between them 2.7-3.6 m away,
+    too near for a spot at its mid-angle. Its deep parts, the two corridors, still are open."""
+    ranges = [8.0, 8.0, 3.6, 2.7, 3.2, 4.1, 5.9, 8.0, 1.4, 1.4, 1.5, 1.7, 1.9, 2.5, 3.6, 8.0]
+    ranges += [8.0, 3.0, 3.4, 3.7, 0.8, 0.7, 0.6, 0.6, 0.6, 8.0, 5.9, 4.1, 3.2, 2.7, 2.4, 3.0]
+    labels = sectors.label_ranges(ranges, P.empty_threshold_m)
+    deep = sectors.label_ranges(ranges, P.min_spot_gap_m + P.wall_margin_m)
+
+    def accept(direction):
+        return sectors.spot_distance_m(ranges, direction, P.beacon_spacing_m, P.wall_margin_m, 8.0) >= P.min_spot_gap_m
+
+    args = (labels, P.min_empty_sector_rad, P.open_sector_rad, P.cardinal_clear_rad, accept)
+    found = sectors.choose_expansion(*args, deep_labels=deep)
+    assert found is not None
+    assert min(sectors.angular_distance(found.direction_rad, c) for c in (0.0, math.pi / 2)) < 0.3, found
+    assert sectors.spot_distance_m(ranges, found.direction_rad, P.beacon_spacing_m, P.wall_margin_m, 8.0) >= 3.0

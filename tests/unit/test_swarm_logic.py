@@ -669,3 +669,14 @@ def test_a_robot_read_at_the_first_frame_before_it_was_seen_is_no_wall_for_good(
         logic.step(sense(tick, detections=seen, scanner=scan, altitude_m=0.0, flags=0), [])
     assert logic.smoothed_ranges()[1] == pytest.approx(8.0)  # hidden behind a robot: as far as the sensor reaches
     assert logic.smoothed_ranges()[2] == pytest.approx(8.0)
+
+
+def test_a_door_is_attended_only_by_a_beacon_seen_through_it():
+    """A beacon beyond a door's wall but seen past the end of that wall (down a cross corridor)
+    is behind another wall: it does not explore the room behind the door (floor 20's room-4)."""
+    from swarmbed.agent.swarm import _seen_through
+
+    door = sectors.Gap(0.0, 2.0, 5.0, 1.0, (0.0, 2.0), (0.0, 1.0))
+    assert _seen_through(door, 0.2, 4.0)  # straight through the doorway
+    assert _seen_through(door, 1.6, 5.0)  # through it, at a slant
+    assert not _seen_through(door, -3.0, 4.0)  # the line of sight meets the wall line 1.5 m to the side
