@@ -256,8 +256,7 @@ def gaps(
     room behind it. Each jamb lies between its wall point and the nearest crossing of the
     run: the doorway's middle is taken halfway between those estimates, each halfway
     between the two; its width, across the line from here to that middle, is the wall
-    points' (an upper bound). Clockwise from the nose, by the
-    first jamb. With `known` (per reading), a gap any of whose readings or jambs is not a
+    points' (an upper bound). Clockwise from the nose, by the first jamb. With `known` (per reading), a gap any of whose readings or jambs is not a
     reading of the room (a direction hidden behind a robot, filled in) is none; a reading at
     the sensor's reach (`reach_m`, within 5 %; None: unknown, every reading is a wall) saw no
     wall, and is no jamb; nor is one under MIN_JAMB_M.
@@ -269,10 +268,12 @@ def gaps(
     angles = reading_angles(n)
     ux, uy = np.cos(angles), -np.sin(angles)  # each reading's unit direction (eq. 2)
     px, py = r * ux, r * uy  # each reading's wall point
-    real = np.ones(n, dtype=bool) if known is None else np.asarray(known, dtype=bool).reshape(-1)
-    real &= r > 0
-    wall = real & (r < 0.95 * reach_m) if reach_m is not None else real.copy()  # may be a jamb
-    wall &= r >= MIN_JAMB_M
+    real = r > 0
+    if known is not None:
+        real &= np.asarray(known, dtype=bool).reshape(-1)
+    wall = real & (r >= MIN_JAMB_M)  # may be a jamb
+    if reach_m is not None:
+        wall &= r < 0.95 * reach_m
     idx = np.arange(n)
     lengths = range(1, min(max_rays, n - 3) + 1)
     ok = np.zeros((len(lengths) + 1, n), dtype=bool)  # ok[L, i]: jambs i and i + L + 1 make a gap

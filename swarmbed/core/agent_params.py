@@ -118,10 +118,10 @@ class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/
     # enough, or a 3.4 m corridor (whose diagonal readings hit the walls) is never expanded into.
     min_empty_sector_rad: float = 0.7
     # Doors (ours, agent/swarm.py `_gap_expansion`): with no sector to expand into, a beacon
-    # offers a spot by a gap in a wall: a run of at most gap_max_rays readings gap_jump_m longer
-    # than the jambs either side. Seen within door_incidence_rad of square on and at least
-    # min_opening_m across the line of flight (an upper bound: a robot is 0.5 m across), the
-    # spot is through it, at least gap_enter_m inside; else (a slant, a shallow room) the spot
+    # offers a spot by a gap in a wall: a run of at most gap_max_rays readings that pass
+    # gap_jump_m beyond the line through the wall points either side (agent/sectors.py `gaps`).
+    # Seen within door_incidence_rad of square on and at least min_opening_m across the line of
+    # flight (an upper bound: a robot is 0.5 m across), the spot is through it, at least gap_enter_m inside; else (a slant, a shallow room) the spot
     # is gap_front_m in front of it, at least gap_front_gap_m from any beacon.
     gap_jump_m: float = 1.0
     gap_max_rays: int = 4
