@@ -300,39 +300,39 @@ def gaps(
         if not wall_l[i] or in_gap[(i + 1) % n]:
             continue
         for length in lengths:
-            run = [(i + k) % n for k in range(1, length + 1)]
-            if not real_l[run[-1]] or in_gap[run[-1]]:
+            through = [(i + k) % n for k in range(1, length + 1)]
+            if not real_l[through[-1]] or in_gap[through[-1]]:
                 break
             if not ok[length, i]:
                 continue
-            j = (i + length + 1) % n
-            ex, ey = px[j] - px[i], py[j] - py[i]
-            span = math.hypot(ex, ey)
+            end = (i + length + 1) % n
+            wx, wy = px[end] - px[i], py[end] - py[i]
+            wall_m = math.hypot(wx, wy)
             crossing = []
-            for k in (run[0], run[-1]):
-                t = (px[i] * ey - py[i] * ex) / (ux[k] * ey - uy[k] * ex)
+            for k in (through[0], through[-1]):
+                t = (px[i] * wy - py[i] * wx) / (ux[k] * wy - uy[k] * wx)
                 crossing.append(np.array([t * ux[k], t * uy[k]]))
             a = (np.array([px[i], py[i]]) + crossing[0]) / 2  # the jambs, as well as the rays can tell
-            b = (crossing[1] + np.array([px[j], py[j]])) / 2
+            b = (crossing[1] + np.array([px[end], py[end]])) / 2
             mid = (a + b) / 2
             near = float(np.hypot(*mid))
             if near < 1e-6:
                 continue
             u = mid / near
-            normal = np.array([-ey, ex]) / span
+            normal = np.array([-wy, wx]) / wall_m
             if normal @ mid < 0:
                 normal = -normal
             found.append(
                 Gap(
                     bearing_of(float(mid[0]), float(mid[1])),
                     near,
-                    float(r[run].min()),
-                    abs(float(ex * u[1] - ey * u[0])),  # between the wall points: an upper bound
+                    float(r[through].min()),
+                    abs(float(wx * u[1] - wy * u[0])),  # between the wall points: an upper bound
                     (float(mid[0]), float(mid[1])),
                     (float(normal[0]), float(normal[1])),
                 )
             )
-            for k in run:
+            for k in through:
                 in_gap[k] = True
             break
     return found
