@@ -221,13 +221,13 @@ def choose_expansion(
 
 @dataclass(frozen=True)
 class Gap:
-    """A gap in a wall (a door), from the readings that jump past its jambs; beacon frame."""
+    """A gap in a wall (a door), from the readings that pass beyond its wall line; beacon frame."""
 
     direction_rad: float  # towards the middle of the doorway, clockwise from the nose
     near_m: float  # to the middle of the doorway
     far_m: float  # the shortest reading through it: how deep the space behind it is, from here
     width_m: float  # across the line of flight (an upper bound: the jambs lie between the rays)
-    middle_xy_m: tuple[float, float]  # the doorway's middle, halfway between the jambs' wall points
+    middle_xy_m: tuple[float, float]  # the doorway's middle, from the jambs' wall points and the run's crossings
     normal_xy: tuple[float, float]  # unit vector square to the jambs' line, pointing through the door
 
     @property
