@@ -256,10 +256,11 @@ def gaps(
     room behind it. Each jamb lies between its wall point and the nearest crossing of the
     run: the doorway's middle is taken halfway between those estimates, each halfway
     between the two; its width, across the line from here to that middle, is the wall
-    points' (an upper bound). Clockwise from the nose, by the first jamb. With `known` (per reading), a gap any of whose readings or jambs is not a
-    reading of the room (a direction hidden behind a robot, filled in) is none; a reading at
-    the sensor's reach (`reach_m`, within 5 %; None: unknown, every reading is a wall) saw no
-    wall, and is no jamb; nor is one under MIN_JAMB_M.
+    points' (an upper bound). Clockwise from the nose, by the first jamb. With `known` (per
+    reading), a gap any of whose readings or jambs is not a reading of the room (a direction
+    hidden behind a robot, filled in) is none; a reading at the sensor's reach (`reach_m`,
+    within 5 %; None: unknown, every reading is a wall) saw no wall, and is no jamb; nor is
+    one under MIN_JAMB_M.
     """
     r = np.nan_to_num(np.asarray(ranges_m, dtype=float).reshape(-1), nan=0.0, posinf=0.0, neginf=0.0)
     n = len(r)
@@ -275,8 +276,10 @@ def gaps(
     if reach_m is not None:
         wall &= r < 0.95 * reach_m
     idx = np.arange(n)
+    tol = ON_LINE_M + ON_LINE_PER_M * r
     lengths = range(1, min(max_rays, n - 3) + 1)
     ok = np.zeros((len(lengths) + 1, n), dtype=bool)  # ok[L, i]: jambs i and i + L + 1 make a gap
+    crossings: dict[int, np.ndarray] = {}  # per run length, (n, L): how far along each reading it crosses
     for length in lengths:
         j = (idx + length + 1) % n
         run = (idx[:, None] + np.arange(1, length + 1)[None, :]) % n  # (n, L)
@@ -286,34 +289,32 @@ def gaps(
         safe = np.where(np.abs(denom) < 1e-9, np.nan, denom)
         cross_m = (px * ey - py * ex)[:, None] / safe  # where each reading of the run crosses the wall line
         passes = np.all((cross_m > 0) & (r[run] - cross_m >= min_jump_m), axis=1)  # nan: False
-        tol = ON_LINE_M + ON_LINE_PER_M * r
+        crossings[length] = cross_m
         before, after = (idx - 1) % n, (j + 1) % n
         on_before = wall[before] & (np.abs((px[before] - px) * ey - (py[before] - py) * ex) / span <= tol[before])
         on_after = wall[after] & (np.abs((px[after] - px[j]) * ey - (py[after] - py[j]) * ex) / span <= tol[after])
         ok[length] = wall & wall[j] & real[run].all(axis=1) & passes & (on_before | on_after)
     if not ok.any():
         return []
-    in_gap = [False] * n
-    real_l, wall_l = real.tolist(), wall.tolist()
+    in_gap = [False] * n  # a reading already in a gap found (clockwise) is in no other
     found = []
     for i in np.flatnonzero(ok.any(axis=0)).tolist():
-        if not wall_l[i] or in_gap[(i + 1) % n]:
+        if in_gap[(i + 1) % n]:
             continue
         for length in lengths:
             through = [(i + k) % n for k in range(1, length + 1)]
-            if not real_l[through[-1]] or in_gap[through[-1]]:
+            if in_gap[through[-1]]:
                 break
             if not ok[length, i]:
                 continue
             end = (i + length + 1) % n
             wx, wy = px[end] - px[i], py[end] - py[i]
             wall_m = math.hypot(wx, wy)
-            crossing = []
-            for k in (through[0], through[-1]):
-                t = (px[i] * wy - py[i] * wx) / (ux[k] * wy - uy[k] * wx)
-                crossing.append(np.array([t * ux[k], t * uy[k]]))
-            a = (np.array([px[i], py[i]]) + crossing[0]) / 2  # the jambs, as well as the rays can tell
-            b = (crossing[1] + np.array([px[end], py[end]])) / 2
+            t0, t1 = crossings[length][i, 0], crossings[length][i, -1]
+            first = np.array([t0 * ux[through[0]], t0 * uy[through[0]]])
+            last = np.array([t1 * ux[through[-1]], t1 * uy[through[-1]]])
+            a = (np.array([px[i], py[i]]) + first) / 2  # the jambs, as well as the rays can tell
+            b = (last + np.array([px[end], py[end]])) / 2
             mid = (a + b) / 2
             near = float(np.hypot(*mid))
             if near < 1e-6:
