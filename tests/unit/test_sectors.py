@@ -233,22 +233,23 @@ def test_a_door_far_to_the_side_is_found_though_the_wall_beside_it_reads_as_long
 
 
 def test_a_rooms_corner_is_no_door():
-    """Seen from inside a room, its corner reads deeper than the chord across it: no gap there."""
-    for x_m, y_m in [(1.5, 1.5), (1.0, 3.0), (2.5, 2.0)]:
-        ranges = []
-        for a in sectors.reading_angles(32):
-            dx, dy = math.cos(a), -math.sin(a)
-            hits = [
-                t
-                for t in (
-                    (4.0 - x_m) / dx if dx > 1e-9 else math.inf,
+    """Seen from inside a room, its corners read deeper than a chord across them: no gap there,
+    from anywhere in a 6 m room. (Without the check that the wall goes on past a jamb, a
+    beacon near a wall, 0.5 m from it, sees a door in each corner.)"""
+    w = 6.0
+    for x_m in np.arange(0.5, w, 0.5):
+        for y_m in np.arange(0.5, w, 0.5):
+            ranges = []
+            for a in sectors.reading_angles(32):
+                dx, dy = math.cos(a), -math.sin(a)
+                hits = [
+                    (w - x_m) / dx if dx > 1e-9 else math.inf,
                     -x_m / dx if dx < -1e-9 else math.inf,
-                    (4.0 - y_m) / dy if dy > 1e-9 else math.inf,
+                    (w - y_m) / dy if dy > 1e-9 else math.inf,
                     -y_m / dy if dy < -1e-9 else math.inf,
-                )
-            ]
-            ranges.append(min(hits))
-        assert sectors.gaps(ranges, P.gap_jump_m, P.gap_max_rays, reach_m=8.0) == [], (x_m, y_m)
+                ]
+                ranges.append(min(hits))
+            assert sectors.gaps(ranges, P.gap_jump_m, P.gap_max_rays, reach_m=8.0) == [], (x_m, y_m)
 
 
 def test_a_junction_seen_from_its_corner_is_expanded_into_along_one_of_its_corridors():
