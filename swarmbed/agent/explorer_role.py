@@ -49,6 +49,7 @@ class Mode(enum.StrEnum):
 
 
 M = Mode
+BODY_BAND_M = 0.5  # robots closer than this in altitude overlap: they can collide
 AIRBORNE = frozenset({M.TAKEOFF, M.WAYPOINT, M.PERCH_CLIMB, M.HOLD})
 # Every change of mode there is. The world's flags (crashed, perched) override any mode.
 TRANSITIONS: dict[Mode, frozenset[Mode]] = {
@@ -236,6 +237,23 @@ class ExplorerRole:
             return None
         return note.info
 
+    def _robots_nearby(self, sense: wire.Sense) -> list[tuple[float, float]]:
+        """(horizontal range, bearing) of the robots in flight near this one, for the avoidance's robot push.
+
+        Only on a waypoint leg: taking off from the waiting cluster, holding in a queue or
+        climbing to perch, the neighbours are meant to be close. Beacons are left out: they hang still,
+        and the proximity field sees them as it sees a wall. So is a robot out of this
+        one's altitude band (BODY_BAND_M), which it cannot hit.
+        """
+        if self.mode != M.WAYPOINT:
+            return []
+        out = []
+        for d in sense.detections:
+            if d.emitter_id in self.beacons or abs(d.range_m * math.sin(d.elevation_rad)) >= BODY_BAND_M:
+                continue
+            out.append((d.range_m * math.cos(d.elevation_rad), d.bearing_rad))
+        return out
+
     def _flight_dir_e(self) -> np.ndarray | None:
         if self.ref is None or not self.waypoints.active:
             return None
@@ -380,7 +398,9 @@ class ExplorerRole:
             terms_b = dict(self.hold_terms)  # a short gap in the fixes: keep the last command
             yaw = 0.0
         u_oa, o_b = (
-            self.avoidance.step(sense.proximity_m, self.delta) if sense.proximity_m else (np.zeros(2), np.zeros(2))
+            self.avoidance.step(sense.proximity_m, self.delta, self._robots_nearby(sense))
+            if sense.proximity_m
+            else (np.zeros(2), np.zeros(2))
         )
         terms_b["oa"] = u_oa
         att = combine(terms_b, yaw, self.delta, self.params.max_tilt_cmd_rad, self.params.max_yaw_cmd_rad)

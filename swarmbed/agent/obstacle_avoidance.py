@@ -15,6 +15,16 @@ o^b = R_b^e o^e (eq. 1), and a PD turns it into a tilt vector (eq. 13):
 With MAX_r wider than half the corridor, both side walls push and the pushes balance on
 the centre line: the paper's "trajectories persisting within a narrow space along the
 centre of the corridor".
+
+Ours, beyond the paper: a push from robots. Eq. 12's field is soft on purpose (it centres
+the robot in a corridor), far too soft to stop two explorers that meet head on at cruise
+speed (1.5 m/s each: 3 m/s together wrecks both). A stronger field would also push back
+from a door's jambs. But the IR sensor tells a robot from a wall: each robot it detects
+within `robot_r_m`, horizontally, and in its own altitude band, pushes
+
+    u_robot = - K_robot Σ_j (1 - h_j / robot_r) · R_b^e (cos β_j, -sin β_j)
+
+(h_j its horizontal range, β_j its bearing, clockwise from the nose).
 """
 
 from __future__ import annotations
@@ -53,6 +63,7 @@ class AvoidanceController:
 
     def __init__(self, gains: AvoidanceGains):
         self.kp, self.kd, self.max_r_m = gains.kp, gains.kd, gains.max_r_m
+        self.robot_kp, self.robot_r_m = gains.robot_kp, gains.robot_r_m
         self.o_prev: np.ndarray | None = None
 
     def reset(self) -> None:
@@ -62,11 +73,26 @@ class AvoidanceController:
         if self.o_prev is not None:
             self.o_prev = rot2 @ self.o_prev
 
-    def step(self, proximity_m: Sequence[float], delta_rad: float) -> tuple[np.ndarray, np.ndarray]:
-        """(tilt vector u_oa in the beacon frame, o^b) for this cycle's ranges and δ."""
+    def step(
+        self, proximity_m: Sequence[float], delta_rad: float, robots: Sequence[tuple[float, float]] = ()
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(tilt vector u_oa in the beacon frame, o^b) for this cycle's ranges, δ and robots nearby.
+
+        `robots`: (horizontal range, bearing) of each robot the IR sensor sees in this
+        robot's altitude band.
+        """
         o_e = potential_vector(proximity_m, self.max_r_m)
+        rx = ry = 0.0
+        for h, bearing in robots:
+            w = 1.0 - h / self.robot_r_m
+            if w > 0.0:
+                rx -= w * math.cos(bearing)
+                ry += w * math.sin(bearing)
         c, s = math.cos(delta_rad), math.sin(delta_rad)
         o_b = np.array([c * o_e[0] - s * o_e[1], s * o_e[0] + c * o_e[1]])  # R_b^e o^e (eq. 1)
         do = np.zeros(2) if self.o_prev is None else o_b - self.o_prev
         self.o_prev = o_b
-        return self.kp * o_b + self.kd * do, o_b
+        u = self.kp * o_b + self.kd * do
+        if rx or ry:
+            u += self.robot_kp * np.array([c * rx - s * ry, s * rx + c * ry])
+        return u, o_b

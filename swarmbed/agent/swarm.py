@@ -193,7 +193,8 @@ class BeaconLogic:
         self.refilling = False  # the expansion spot is a hole's
         self.through_gap = False  # the expansion spot is by a door (`_gap_expansion`)
         self.door_front = False  # ...in front of it, where it may neighbour a beacon
-        self.closed_doors_rad: list[float] = []  # door spots an explorer found taken or out of reach
+        # Spots an explorer found taken or out of reach: (direction, closed until, a door's spot).
+        self.closed: list[tuple[float, float, bool]] = []
         self._window_rows = max(1, params.range_window_ticks // RANGE_SAMPLE_TICKS)
         self._window: np.ndarray | None = None  # (rows, readings) ring of the latest samples
         self._window_filled = 0
@@ -237,24 +238,26 @@ class BeaconLogic:
             event=self.hops.event,
         )
 
-    def note_spot_taken(self, direction_rad: float) -> None:
-        """An explorer sent towards `direction_rad` found a beacon there that this one cannot see.
+    def note_spot_taken(self, direction_rad: float, now: float) -> None:
+        """An explorer sent towards `direction_rad` found a beacon there that this one cannot see, or could not get there.
 
-        That way is covered: it is marked explored, like the way a neighbour redeployed
-        from, and the next hop period picks another direction (or none).
+        That way is closed for `spot_retry_s`, and the next hop period picks another
+        direction (or none). Not for good, as a redeployed neighbour's way is: the report
+        may come of one explorer jostled in a crowd, or of a beacon seen at 1.9 m from the
+        spot where this one reckons 2.6 m; closed for good, such a report shut floor 14's
+        whole corridor behind its lobby. A door's spot closes only that door: a beacon
+        sector around it would close the corridor beside it too.
         """
         d = sectors.wrap_2pi(direction_rad)
         e = self.expansion
-        if self.through_gap and e is not None and sectors.angular_distance(d, e.direction_rad) <= SAME_DIRECTION_RAD:
-            # A door's spot: only that door is closed. Marking a beacon sector around it would
-            # close the corridor beside it too.
-            self.closed_doors_rad.append(d)
-            return
-        for k, (x, y) in list(self.holes.items()):
-            if sectors.angular_distance(d, sectors.bearing_of(x, y)) <= SAME_DIRECTION_RAD:
-                del self.holes[k]  # refilled from elsewhere, out of this beacon's sight
-        if all(sectors.angular_distance(d, e) > SAME_DIRECTION_RAD for e in self.explored_rad):
-            self.explored_rad.append(d)
+        door = bool(
+            self.through_gap and e is not None and sectors.angular_distance(d, e.direction_rad) <= SAME_DIRECTION_RAD
+        )
+        if not door:
+            for k, (x, y) in list(self.holes.items()):
+                if sectors.angular_distance(d, sectors.bearing_of(x, y)) <= SAME_DIRECTION_RAD:
+                    del self.holes[k]  # refilled from elsewhere, out of this beacon's sight
+        self.closed.append((d, now + self.params.spot_retry_s, door))
 
     # -- what it heard and saw ---------------------------------------------------------
 
@@ -337,6 +340,7 @@ class BeaconLogic:
             if self.params.refill_holes:
                 self.holes[k] = (where.x_m, where.y_m)
         self._forget_filled_holes()
+        self.closed = [c for c in self.closed if c[1] > now]
         if self._leave_at_s is not None:
             return self._leaving_packet()
         self.expansion, self.spot_m = self._expansion()
@@ -413,11 +417,12 @@ class BeaconLogic:
         top = float(np.max(ranges))
         self.range_cap_m = top if self.range_cap_m is None else max(self.range_cap_m, top)
         near = [s.bearing_rad for s in self.seen.values() if s.range_m <= p.beacon_sector_range_m]
+        closed = [d for d, _, door in self.closed if not door]
 
         def labelled(threshold_m: float) -> np.ndarray:
             out = sectors.label_ranges(ranges, threshold_m)
             out = sectors.mark_sectors(out, near, p.beacon_sector_rad, sectors.BEACON)
-            return sectors.mark_sectors(out, self.explored_rad, p.beacon_sector_rad, sectors.EXPLORED)
+            return sectors.mark_sectors(out, self.explored_rad + closed, p.beacon_sector_rad, sectors.EXPLORED)
 
         labels = labelled(p.empty_threshold_m)
         self.labels = labels
@@ -463,12 +468,13 @@ class BeaconLogic:
             through.
 
         A door `explored` already (a neighbour redeployed that way) is not offered, nor a
-        spot an explorer found taken or out of reach (`closed_doors_rad`).
+        spot an explorer lately found taken or out of reach (`closed`).
         """
         p = self.params
         known = None
         if self._window is not None:  # a direction never read unhidden is filled in: no jamb, no door
             known = np.isfinite(self._window.max(axis=0)) | np.isfinite(self._clear)
+        closed = [d for d, _, door in self.closed if door]
         for gap in sectors.gaps(ranges, p.gap_jump_m, p.gap_max_rays, known, self.range_cap_m):
             if gap.near_m > p.beacon_spacing_m or gap.far_m < gap.near_m + p.gap_jump_m:
                 continue
@@ -485,7 +491,7 @@ class BeaconLogic:
             )
             for (x, y), front in self._door_spots(gap, ranges):
                 direction = sectors.bearing_of(x, y)
-                if any(sectors.angular_distance(direction, c) <= SAME_DIRECTION_RAD for c in self.closed_doors_rad):
+                if any(sectors.angular_distance(direction, c) <= SAME_DIRECTION_RAD for c in closed):
                     continue
                 if front and attended:
                     continue

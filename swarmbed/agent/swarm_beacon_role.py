@@ -73,7 +73,7 @@ class SwarmBeaconRole:
         perched_or_base = self.role == wire.Role.BASE or bool(sense.flags & wire.FLAG_PERCHED)
         for h in heard:
             if isinstance(h.packet, pk.SpotTaken):
-                self.logic.note_spot_taken(h.packet.direction_rad)
+                self.logic.note_spot_taken(h.packet.direction_rad, sense.sim_time_s)
         s = self.logic.step(sense, hop_packets(heard), target_seen=perched_or_base and bool(sense.targets))
         self.last = s
         out = self.answers.step(sense, heard)  # its NavInfo carries this tick's d^b

@@ -58,6 +58,11 @@ class AvoidanceGains:  # eqs. 12-13
     kp: float = 0.03  # rad of tilt per unit of o^b (tuned)
     kd: float = 0.0
     max_r_m: float = 3.0  # MAX_r: wider than half the 3.4 m corridor, so both walls centre the robot
+    # Ours: a push from each robot the IR sensor sees in this one's altitude band, within
+    # robot_r_m horizontally (robot_kp 0: off). Two explorers head on at cruise speed close
+    # at 3 m/s, past the world's 2.5 m/s crash speed; eq. 12's soft field does not stop them.
+    robot_kp: float = 0.2  # rad of tilt from a robot at zero range (tuned: 0.4 left hall_kills at 0.84)
+    robot_r_m: float = 1.5
 
 
 @dataclass(frozen=True)
@@ -148,6 +153,7 @@ class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/
     perch_near_m: float = 0.5  # an explorer starts its climb to perch this close (horizontally) to its spot
     spot_taken_m: float = 2.0  # an explorer does not perch where a beacon already hangs this close to its spot
     spot_reach_s: float = 40.0  # an explorer on one perch leg this long without perching reports its spot out of reach
+    spot_retry_s: float = 60.0  # a way reported taken or out of reach is offered again after this long
     idle_land_s: float = 10.0  # an explorer whose reference has had no signal this long lands (and waits for one)
     # A neighbour that falls silent without a leaving notice (killed, frozen, broken) leaves a
     # hole: its place is the next spot offered, this far beyond it (short of it near a wall):
@@ -168,10 +174,11 @@ class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/
             raise ValueError("rh_max and fwd_max must fit the hop packet's one-byte counts: expected <= 255")
         if self.hop_period_ticks < 1 or self.range_window_ticks < 1:
             raise ValueError("hop_period_ticks and range_window_ticks: expected >= 1")
-        if self.gap_max_rays < 0 or self.gap_jump_m <= 0 or self.spot_reach_s <= 0:
+        if self.gap_max_rays < 0 or self.gap_jump_m <= 0 or self.spot_reach_s <= 0 or self.spot_retry_s <= 0:
             raise ValueError(
                 f"gap_max_rays = {self.gap_max_rays}, gap_jump_m = {self.gap_jump_m}, spot_reach_s = "
-                f"{self.spot_reach_s}: expected gap_max_rays >= 0 (0: no doors), gap_jump_m > 0, spot_reach_s > 0"
+                f"{self.spot_reach_s}, spot_retry_s = {self.spot_retry_s}: expected gap_max_rays >= 0 (0: no doors),"
+                " gap_jump_m > 0, spot_reach_s > 0, spot_retry_s > 0"
             )
         if not 0.0 < self.min_empty_sector_rad <= self.open_sector_rad:
             raise ValueError(

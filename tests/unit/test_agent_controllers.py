@@ -87,6 +87,20 @@ def test_eq13_pd_in_the_beacon_frame():
     assert u == pytest.approx([0.1 * 0.5 + 0.5 * (0.5 - 2 / 3), 0.0], abs=1e-12)
 
 
+def test_a_robot_in_flight_nearby_pushes_and_eq12_is_unchanged_without_one():
+    g = AvoidanceGains(kp=0.03, kd=0.0, max_r_m=3.0, robot_kp=0.4, robot_r_m=1.5)
+    c = AvoidanceController(g)
+    d = [3.0] * 8
+    d[0] = 0.5  # the robot's body ahead, 0.75 m between centres
+    alone, o_b = c.step(d, math.pi / 2)
+    assert alone == pytest.approx(0.03 * o_b)  # no robot given: eq. 13 alone
+    u, o_b2 = c.step(d, math.pi / 2, [(0.75, 0.0)])
+    assert o_b2 == pytest.approx(o_b)  # o^b stays eq. 12's
+    # ahead of an explorer turned 90° counter-clockwise is the beacon frame's +y: pushed to -y
+    assert u - alone == pytest.approx([0.0, -0.4 * 0.5], abs=1e-12)
+    assert c.step(d, math.pi / 2, [(1.6, 0.0)])[0] == pytest.approx(alone)  # beyond robot_r: nothing
+
+
 # -- altitude PID ---------------------------------------------------------------------
 
 

@@ -379,7 +379,7 @@ class PureFloor:
                         return self.add(spot, k=k)
                     if not report_taken:
                         return None
-                    self.logic[at].note_spot_taken(nav.direction_rad)
+                    self.logic[at].note_spot_taken(nav.direction_rad, self.tick * TICK_S)
                     self.run(1.0)
                     break
                 if nav.kind != PASS or nav.via_id not in self.logic:

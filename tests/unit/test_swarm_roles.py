@@ -122,17 +122,24 @@ def test_the_spot_goes_to_one_explorer_at_a_time():
     assert set(infos) == {8} and infos[8].valid and infos[8].perch
 
 
-def test_a_spot_reported_taken_is_given_up_for_the_next_direction():
+def test_a_spot_reported_taken_is_given_up_for_the_next_direction_for_spot_retry_s():
     b = Runner(scenario.agent_view(HALL, 5))
     for t in range(2 * PERIOD):
         b.step(perched(5, t, [BASE_BEHIND]), [base_hops(t)])
-    assert b.controller.beacon.logic.nav.direction_rad == pytest.approx(0.0)
-    # An explorer sent there found a beacon this one cannot see (behind a wall, say).
+    logic = b.controller.beacon.logic
+    assert logic.nav.direction_rad == pytest.approx(0.0)
+    # An explorer sent there found a beacon this one cannot see (behind a wall, say), or could
+    # not get there: the same report.
     b.step(perched(5, 2 * PERIOD, [BASE_BEHIND]), [rx(9, 0, pk.SpotTaken(0.0), 5, wire.Medium.RADIO)])
-    for t in range(2 * PERIOD + 1, 4 * PERIOD):
+    retry_ticks = round(HALL.agent.swarm.spot_retry_s / 0.02)
+    for t in range(2 * PERIOD + 1, 2 * PERIOD + retry_ticks - PERIOD):
         b.step(perched(5, t, [BASE_BEHIND]), [base_hops(t)])
-    assert b.controller.beacon.logic.nav.perch
-    assert b.controller.beacon.logic.nav.direction_rad == pytest.approx(math.pi / 2)  # the next cardinal, clockwise
+        assert logic.nav.perch and logic.nav.direction_rad == pytest.approx(math.pi / 2)  # the next cardinal, clockwise
+    for t in range(2 * PERIOD + retry_ticks - PERIOD, 2 * PERIOD + retry_ticks + 2 * PERIOD):
+        b.step(perched(5, t, [BASE_BEHIND]), [base_hops(t)])
+    # ...and that way again once the wait is over: the report may have come of a crowd, or of
+    # a beacon that has gone since.
+    assert logic.nav.direction_rad == pytest.approx(0.0)
 
 
 def test_a_taken_spot_is_one_with_a_beacon_near_it_other_than_the_reference():
@@ -275,6 +282,18 @@ def test_an_explorer_that_cannot_reach_its_spot_reports_it_after_spot_reach_s():
     # A new leg (the guide offered another spot) starts the count again.
     ex.waypoints.waypoints = (Waypoint((0.0, 3.0, 1.934), perch=True, final=True),)
     assert report_at(10.0 + reach_s + 3.0) == []
+
+
+def test_only_robots_in_flight_in_its_altitude_band_push_an_explorer_on_a_leg():
+    ex = swarm_explorer(scenario.agent_view(HALL, 1), np.random.default_rng(1))
+    ex.beacons[3] = None  # a beacon it has heard of: it hangs still, the proximity field sees it
+    frame = sense(1, 0, [(2, 1.0, 0.5, 0.2), (4, 1.2, 1.0, 0.6), (3, 1.0, 2.0, 0.0)], altitude=1.0, flags=0)
+    ex.mode = M.WAYPOINT
+    ((h, bearing),) = ex._robots_nearby(frame)  # robot 4 is 0.68 m above: out of the band
+    assert h == pytest.approx(math.cos(0.2)) and bearing == 0.5
+    for mode in (M.TAKEOFF, M.HOLD, M.PERCH_CLIMB):  # the neighbours are meant to be close there
+        ex.mode = mode
+        assert ex._robots_nearby(frame) == []
 
 
 def test_a_spot_in_front_of_a_door_goes_out_flagged_so_it_may_neighbour_a_beacon():
