@@ -259,6 +259,10 @@ class BeaconLogic:
                     del self.holes[k]  # refilled from elsewhere, out of this beacon's sight
         self.closed.append((d, now + self.params.spot_retry_s, door))
 
+    def close_door(self, direction_rad: float, now: float) -> None:
+        """The spot through the door at `direction_rad` is not offered for `spot_retry_s` (an explorer was lost there)."""
+        self.closed.append((sectors.wrap_2pi(direction_rad), now + self.params.spot_retry_s, True))
+
     # -- what it heard and saw ---------------------------------------------------------
 
     def _note_departures(self) -> None:

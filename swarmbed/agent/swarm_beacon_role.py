@@ -34,6 +34,7 @@ from swarmbed.core import wire
 from swarmbed.core.agent_params import AgentParams
 
 ASSIGNMENT_S = 20.0  # an explorer that has not perched on its spot this long makes way for another
+VANISHED_S = 5.0  # an explorer sent through a door, out of sight this long and not perched: lost there
 HOVER_THRUST = 1.0  # thrust fraction at the release tick: the altitude controller takes over the next one
 
 
@@ -68,6 +69,7 @@ class SwarmBeaconRole:
         self.assignee = -1  # the explorer the expansion spot is for now, or -1
         self.assigned_s = 0.0
         self.passed_over: dict[int, float] = {}  # explorers whose assignment ran out, and when
+        self.through_door: tuple[int, float, float] | None = None  # (explorer, last seen, spot direction)
 
     def step(self, sense: wire.Sense, heard: list[Heard]) -> RoleOutput:
         perched_or_base = self.role == wire.Role.BASE or bool(sense.flags & wire.FLAG_PERCHED)
@@ -77,6 +79,7 @@ class SwarmBeaconRole:
         s = self.logic.step(sense, hop_packets(heard), target_seen=perched_or_base and bool(sense.targets))
         self.last = s
         out = self.answers.step(sense, heard)  # its NavInfo carries this tick's d^b
+        self._lost_through_door(sense)
         self._one_explorer_per_spot(sense, s, out)
         if s.hop is not None:
             packet = pk.HopCounts(s.hop.fwd, s.hop.rev, s.hop.event, s.hop.flags, demand=s.hop.demand)
@@ -114,6 +117,8 @@ class SwarmBeaconRole:
             self.passed_over[self.assignee] = now  # it had its chance: the others go first for a while
             self.assignee = -1
         if self.assignee not in asking:
+            if self.assignee >= 0 and self.logic.through_gap and not self.logic.door_front:
+                self.through_door = (self.assignee, now, s.nav.direction_rad)
             ranges = {
                 d.emitter_id: d.range_m
                 for d in sense.detections
@@ -127,6 +132,27 @@ class SwarmBeaconRole:
                 info = pk.decode(o.payload)
                 assert isinstance(info, pk.NavInfo)
                 out.tx[i] = Outgoing(o.medium, o.dest, pk.NavInfo(info.beta_rad, (0.0, 0.0, 0.0), 0).encode())
+
+    def _lost_through_door(self, sense: wire.Sense) -> None:
+        """The explorer last sent through a door stopped asking: perched, or lost behind it?
+
+        Perched, it is heard as a neighbour soon. Lost (it lost sight of this beacon in the
+        doorway, held, and landed in the room: floor 14 lost eight explorers one after
+        another that way), it is neither heard nor seen: after VANISHED_S that door's spot
+        closes for `spot_retry_s`, and the beacon offers its next spot, if any. Ours, beyond
+        the paper.
+        """
+        if self.through_door is None:
+            return
+        k, seen_s, direction = self.through_door
+        now = sense.sim_time_s
+        if k in self.logic.hops.neighbours.by_id or k in self.answers.requests:
+            self.through_door = None  # perched (or asking again): not lost
+        elif any(d.emitter_id == k for d in sense.detections):
+            self.through_door = (k, now, direction)
+        elif now - seen_s > VANISHED_S:
+            self.through_door = None
+            self.logic.close_door(direction, now)
 
     def hops(self) -> tuple[int, int, int]:
         """(forwards, reverse, event) for telemetry, -1 unknown."""

@@ -120,8 +120,11 @@ class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/
     first_launch_s: float = 1.0  # launch slot 0 leaves at this time (lets the base label its surroundings first)
     empty_threshold_m: float = 2.5  # a range reading at least this long labels its direction empty
     # Sectors are sized by the readings that make them: one 45-degree proximity bin must be
-    # enough, or a 3.4 m corridor (whose diagonal readings hit the walls) is never expanded into.
-    min_empty_sector_rad: float = 0.7
+    # enough, or a 3.4 m corridor (whose diagonal readings hit the walls) is never expanded into;
+    # and three of the scanner's 32 rays (0.59 rad) too: a 1.8 m corridor seen from its centre
+    # line is empty that wide only (floor 12 of the sweep stopped a third of the way down its
+    # corridor at 0.7).
+    min_empty_sector_rad: float = 0.55
     # Doors (ours, agent/swarm.py `_gap_expansion`): with no sector to expand into, a beacon
     # offers a spot by a gap in a wall: a run of at most gap_max_rays readings that pass
     # gap_jump_m beyond the line through the wall points either side (agent/sectors.py `gaps`).

@@ -142,6 +142,27 @@ def test_a_spot_reported_taken_is_given_up_for_the_next_direction_for_spot_retry
     assert logic.nav.direction_rad == pytest.approx(0.0)
 
 
+def test_an_explorer_sent_through_a_door_and_lost_behind_it_closes_that_door_for_spot_retry_s():
+    role = SwarmBeaconRole(5, wire.Role.BEACON, HALL.agent)
+    retry_s = HALL.agent.swarm.spot_retry_s
+
+    def at(t_s, seen=()):
+        role._lost_through_door(perched(5, round(t_s / 0.02), [(k, 3.0, 1.0, -0.3) for k in seen]))
+
+    role.through_door = (9, 1.0, 1.0)  # explorer 9, sent through the door at 1.0 rad, stopped asking at 1 s
+    at(4.0, seen=[9])  # still in sight: flying through
+    at(8.5)
+    assert role.through_door is not None and role.logic.closed == []  # out of sight for 4.5 s only
+    at(9.5)
+    assert role.through_door is None and role.logic.closed == [(1.0, 9.5 + retry_s, True)]
+    # One that perched behind the door is heard as a neighbour: no loss.
+    role = SwarmBeaconRole(5, wire.Role.BEACON, HALL.agent)
+    role.through_door = (9, 1.0, 1.0)
+    role.logic.hops.hear(HopPacket(9, fwd=3, rev=0), 2.0)
+    at(10.0)
+    assert role.through_door is None and role.logic.closed == []
+
+
 def test_a_taken_spot_is_one_with_a_beacon_near_it_other_than_the_reference():
     nav = ExplorerNavigation(20, HALL.agent.swarm)
     heard = [HopPacket(3, fwd=2, rev=1), HopPacket(4, fwd=3, rev=2)]
