@@ -117,7 +117,8 @@ class SwarmBeaconRole:
             self.passed_over[self.assignee] = now  # it had its chance: the others go first for a while
             self.assignee = -1
         if self.assignee not in asking:
-            if self.assignee >= 0 and self.logic.through_gap and not self.logic.door_front:
+            sent_through = self.logic.through_gap and not self.logic.door_front
+            if self.assignee >= 0 and sent_through and s.nav.direction_rad is not None:
                 self.through_door = (self.assignee, now, s.nav.direction_rad)
             ranges = {
                 d.emitter_id: d.range_m
