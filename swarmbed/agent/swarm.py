@@ -257,11 +257,17 @@ class BeaconLogic:
             for k, (x, y) in list(self.holes.items()):
                 if sectors.angular_distance(d, sectors.bearing_of(x, y)) <= SAME_DIRECTION_RAD:
                     del self.holes[k]  # refilled from elsewhere, out of this beacon's sight
-        self.closed.append((d, now + self.params.spot_retry_s, door))
+        self._close(d, now, door)
 
     def close_door(self, direction_rad: float, now: float) -> None:
         """The spot through the door at `direction_rad` is not offered for `spot_retry_s` (an explorer was lost there)."""
-        self.closed.append((sectors.wrap_2pi(direction_rad), now + self.params.spot_retry_s, True))
+        self._close(sectors.wrap_2pi(direction_rad), now, True)
+
+    def _close(self, direction_rad: float, now: float, door: bool) -> None:
+        # An explorer repeats its report every second: one entry per spot, its wait renewed.
+        until = now + self.params.spot_retry_s
+        self.closed = [c for c in self.closed if c[0] != direction_rad or c[2] != door]
+        self.closed.append((direction_rad, until, door))
 
     # -- what it heard and saw ---------------------------------------------------------
 
