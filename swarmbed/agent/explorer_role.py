@@ -25,7 +25,7 @@ from swarmbed.agent.altitude_control import AltitudeController
 from swarmbed.agent.beacon_selection import Sighting, select_reference
 from swarmbed.agent.flight import combine, to_body
 from swarmbed.agent.frames import delta_rad, explorer_in_beacon, rot_z
-from swarmbed.agent.obstacle_avoidance import AvoidanceController
+from swarmbed.agent.obstacle_avoidance import AvoidanceController, yield_to_robots
 from swarmbed.agent.role_io import Heard, Outgoing, RoleOutput
 from swarmbed.agent.velocity_control import PositionFilter, VelocityController
 from swarmbed.agent.waypoints import WaypointController
@@ -377,10 +377,14 @@ class ExplorerRole:
 
         # -- the controllers (eqs. 4-13) --
         terms_b: dict[str, np.ndarray] = {}
+        robots = self._robots_nearby(sense)
         if fix:
             terms_b["v"] = self.velocity.step(v_hat)
             if self.mode in (M.WAYPOINT, M.PERCH_CLIMB):
                 u_w, z_target, wp_terms = self.waypoints.step(p_hat, now)
+                if robots:  # ours: a robot ahead on the line of flight (obstacle_avoidance.yield_to_robots)
+                    u_w, terms_b["yield"], fade = yield_to_robots(u_w, v_hat, robots, self.delta, self.params.avoidance)
+                    out.terms["yield_fade"] = fade
                 terms_b["w"] = u_w
                 out.terms.update(wp_terms)
                 if z_target is not None and self.mode == M.WAYPOINT:
@@ -398,7 +402,7 @@ class ExplorerRole:
             terms_b = dict(self.hold_terms)  # a short gap in the fixes: keep the last command
             yaw = 0.0
         u_oa, o_b = (
-            self.avoidance.step(sense.proximity_m, self.delta, self._robots_nearby(sense))
+            self.avoidance.step(sense.proximity_m, self.delta, robots)
             if sense.proximity_m
             else (np.zeros(2), np.zeros(2))
         )

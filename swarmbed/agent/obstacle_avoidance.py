@@ -25,6 +25,12 @@ within `robot_r_m`, horizontally, and in its own altitude band, pushes
     u_robot = - K_robot Σ_j (1 - h_j / robot_r) · R_b^e (cos β_j, -sin β_j)
 
 (h_j its horizontal range, β_j its bearing, clockwise from the nose).
+
+Ours too: yielding (`yield_to_robots`). Two explorers sent head on still meet: the push
+only opposes the waypoint's pull. A robot ahead on the line of flight, nearer than
+`yield_slow_m`, fades that pull along the line (to nothing at `yield_stop_m`), brakes
+instead, and steps aside, away from the other robot (to the right when it is dead ahead):
+both step apart, and pass.
 """
 
 from __future__ import annotations
@@ -96,3 +102,49 @@ class AvoidanceController:
         if rx or ry:
             u += self.robot_kp * np.array([c * rx - s * ry, s * rx + c * ry])
         return u, o_b
+
+
+# Slower than this, the robot is not flying anywhere: nothing to yield for (the crash speed is 2.5 m/s).
+YIELD_MIN_SPEED_MS = 0.3
+
+
+def yield_to_robots(
+    u_w_b: np.ndarray,
+    v_b: np.ndarray,
+    robots: Sequence[tuple[float, float]],
+    delta_rad: float,
+    gains: AvoidanceGains,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """(the waypoint's tilt u_w, a yield tilt, the fade f in [0, 1]) for the robots ahead, beacon frame.
+
+    `robots`: (horizontal range, bearing clockwise from the nose), as for the push; v_b the
+    estimated velocity. Of the robots ahead along v_b within `yield_width_m` of its line and
+    `yield_slow_m`, the nearest sets f = (along − stop) / (slow − stop), clipped: u_w loses
+    (1 − f) of its pull along the line, and the yield tilt brakes, −brake_kp (1 − f) |v|
+    along it, and steps aside, side_kp (1 − f) across it, away from that robot. f = 1: no robot
+    ahead, u_w as it was and no yield tilt.
+    """
+    g = gains
+    speed = math.hypot(float(v_b[0]), float(v_b[1]))
+    if g.yield_slow_m <= 0 or speed < YIELD_MIN_SPEED_MS or not robots:
+        return u_w_b, np.zeros(2), 1.0
+    ux, uy = float(v_b[0]) / speed, float(v_b[1]) / speed
+    c, s = math.cos(delta_rad), math.sin(delta_rad)
+    fade, side = 1.0, 0.0
+    for h, bearing in robots:
+        ex, ey = h * math.cos(bearing), -h * math.sin(bearing)  # explorer frame, y to the left
+        rx, ry = c * ex - s * ey, s * ex + c * ey  # R_b^e (eq. 1)
+        along, left = rx * ux + ry * uy, ux * ry - uy * rx
+        if along <= 0.0 or along >= g.yield_slow_m or abs(left) >= g.yield_width_m:
+            continue
+        f = min(max((along - g.yield_stop_m) / (g.yield_slow_m - g.yield_stop_m), 0.0), 1.0)
+        if f < fade:
+            fade, side = f, (1.0 if left < 0.0 else -1.0)  # away from it: dead ahead (left 0) is to the right
+    if fade >= 1.0:
+        return u_w_b, np.zeros(2), 1.0
+    pull = max(float(u_w_b[0]) * ux + float(u_w_b[1]) * uy, 0.0)
+    k = 1.0 - fade
+    u_w = np.array([float(u_w_b[0]) - k * pull * ux, float(u_w_b[1]) - k * pull * uy])
+    brake = -g.yield_brake_kp * k * speed
+    step = g.yield_side_kp * k * side  # along the left normal (−uy, ux)
+    return u_w, np.array([brake * ux - step * uy, brake * uy + step * ux]), fade

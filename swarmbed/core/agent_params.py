@@ -63,6 +63,17 @@ class AvoidanceGains:  # eqs. 12-13
     # at 3 m/s, past the world's 2.5 m/s crash speed; eq. 12's soft field does not stop them.
     robot_kp: float = 0.2  # rad of tilt from a robot at zero range (tuned: 0.4 left hall_kills at 0.84)
     robot_r_m: float = 1.5
+    # Ours: yield to a robot ahead on the line of flight (`obstacle_avoidance.yield_to_robots`).
+    # The push above is too soft for two explorers sent head on (floor 14: 1.8 + 1.2 m/s from
+    # 3.8 m apart, wrecked at 2.8 m/s). Within yield_slow_m ahead and yield_width_m of the line,
+    # the waypoint's pull along it fades to nothing at yield_stop_m, a brake of yield_brake_kp
+    # rad per m/s takes its place, and the robot steps aside, away from the other, with up to
+    # yield_side_kp rad (both do, so two robots head on pass each other). yield_slow_m 0: off.
+    yield_slow_m: float = 2.0
+    yield_stop_m: float = 0.8
+    yield_width_m: float = 0.7
+    yield_brake_kp: float = 0.15
+    yield_side_kp: float = 0.1
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,8 @@ per-floor tuning. What a sweep reports per floor, sampled every simulated second
                  scenario's radius of the base or a perched beacon: the report's measure)
   t50_s, t90_s   when that share first reached 50 % and 90 %
   rooms visited  rooms whose rectangle a robot's body was inside at some second
-  crashes        the world's crash events, by what was hit
+  crashes        the world's crash events, by what was hit; each one in `crash_log`: when,
+                 where, how fast, and the mode each robot's brain last reported
   landings       explorers that landed after taking off, by why: "idle" (its beacon had
                  no signal for idle_land_s), "failsafe" (no beacon heard), else the last
                  mode its brain reported before it started down
@@ -60,6 +61,7 @@ class FloorResult:
     perched: int
     wall_s: float
     curve: list[float] = field(repr=False)  # coverage seen at each second
+    crash_log: list[dict] = field(default_factory=list, repr=False)  # one entry per crash event
 
 
 def run_floor(
@@ -86,6 +88,7 @@ def run_floor(
     landing_from: dict[int, str] = {}
     mode_now: dict[int, str] = {}
     crashes: Counter[str] = Counter()
+    crash_log: list[dict] = []
     curve: list[float] = []
     t0 = time.perf_counter()
     for _second in range(math.ceil(duration_s)):
@@ -100,6 +103,7 @@ def run_floor(
             for ev in done.events:
                 if ev.kind == "crash":
                     crashes[str(ev.detail.get("into", "?"))] += 1
+                    crash_log.append(_crash_entry(ev, sim.ids, world, mode_now))
                 elif ev.kind == "landed":
                     for k in ev.robots:
                         landings[landing_from.get(k, "unknown")] += 1
@@ -144,7 +148,30 @@ def run_floor(
         perched=int((world.state == PERCHED).sum()),
         wall_s=round(time.perf_counter() - t0, 1),
         curve=[round(c, 4) for c in curve],
+        crash_log=crash_log,
     )
+
+
+def _crash_entry(ev, ids: list[int], world, mode_now: dict[int, str]) -> dict:
+    """A crash as a person looking for its cause wants it: when, what was hit, how fast, and
+    for each robot in it where it was (x, y, z) and the mode its brain last reported."""
+    s = world.s
+    robots = []
+    for k in ev.robots:
+        i = ids.index(k)
+        robots.append(
+            {
+                "id": k,
+                "mode": mode_now.get(k, "?"),
+                "xyz_m": [round(float(s.xy_m[i, 0]), 2), round(float(s.xy_m[i, 1]), 2), round(float(s.z_m[i]), 2)],
+            }
+        )
+    return {
+        "t_s": round(float(ev.sim_time_s), 2),
+        "into": str(ev.detail.get("into", "?")),
+        "speed_ms": round(float(ev.detail.get("speed_ms", math.nan)), 2),
+        "robots": robots,
+    }
 
 
 def plot_floor(floor, cover: CoverageMap, xy_m: np.ndarray, state: np.ndarray, modes, base: int, path: Path) -> None:
@@ -271,6 +298,12 @@ def table(results: list[FloorResult], total: dict) -> str:
         f"every room on {total['floors_every_room_visited']} of {total['floors']} floors; "
         f"{total['crashes']} crashes"
     )
+    for r in results:
+        for c in r.crash_log:
+            who = "; ".join(
+                f"robot {b['id']} {b['mode']} at ({', '.join(f'{v:.1f}' for v in b['xyz_m'])})" for b in c["robots"]
+            )
+            lines.append(f"- seed {r.seed}, {c['t_s']:.1f} s: into {c['into']} at {c['speed_ms']:.2f} m/s; {who}")
     return "\n".join(lines)
 
 

@@ -26,16 +26,19 @@ from swarmbed.core.scenario import load
 from swarmbed.tools import launcher
 
 HOSTILE, OTHER = 1, 0
-DURATION_S = 4.0
+DURATION_S = {"lockstep": 4.0, "realtime": 10.0}
 # lockstep: the one lie about n_tx costs the radio's PACKETS_TIMEOUT_S (10 s) once, then
 # 20 ms a tick at most; a 4 s run of the minimal scenario takes 2-8 s here under load
 BOUND_S = 90.0
 # realtime: a flood on radio/tx/K still reaches the radio and the recorder (Zenoh's downsampling
 # would drop a robot's packets sent back to back in one tick), and on this loaded 2-core machine
-# their Python callbacks take the CPU from the tick loop for the second it lasts: 0.36-0.47 of
-# the ticks of a 4 s run were on time under attack against 0.72-0.74 without (load 11-27); the
-# issue's 100,000 puts took 0.96 down to 0.18 before the limits
-ON_TIME_MIN = 0.25
+# their Python callbacks take the CPU from the tick loop while it lasts: 0.36-0.47 of the ticks
+# of a 4 s run were on time under attack against 0.72-0.74 without (load 11-27), and 0.19 in one
+# CI run (latency p50 2.3 s: the flood's backlog). What must hold is that the run recovers once
+# the flood is drained, so the realtime run lasts 10 s, most of it after the attack: a world
+# that never caught up again stays near the 0.19 of a run that is all attack. The issue's
+# 100,000 puts took 0.96 down to 0.18 before the limits.
+ON_TIME_MIN = 0.35
 KINDS_TRIED = (
     "garbage",
     "wrong_kind",
@@ -147,7 +150,7 @@ def no_password_readable(out: Path, creds: dict[str, str], pids: list[int]) -> l
 @pytest.mark.timeout(400)
 @pytest.mark.parametrize("clock", ["lockstep", "realtime"])
 def test_a_hostile_robot_cannot_stall_flood_or_corrupt_a_run(tmp_path, clock):
-    sc = launcher.resolve(load("minimal"), clock=clock, duration_s=DURATION_S)
+    sc = launcher.resolve(load("minimal"), clock=clock, duration_s=DURATION_S[clock])
     out = tmp_path / "run"
     lr = launcher.LocalRun(sc, out, progress=False)
     result: dict = {}

@@ -7,7 +7,7 @@ import pytest
 
 from swarmbed.agent.altitude_control import AltitudeController
 from swarmbed.agent.flight import combine, to_body
-from swarmbed.agent.obstacle_avoidance import AvoidanceController, potential_vector
+from swarmbed.agent.obstacle_avoidance import AvoidanceController, potential_vector, yield_to_robots
 from swarmbed.agent.yaw_control import YawController
 from swarmbed.core import scenario
 from swarmbed.core.agent_params import AltitudeGains, AvoidanceGains, YawGains
@@ -99,6 +99,54 @@ def test_a_robot_in_flight_nearby_pushes_and_eq12_is_unchanged_without_one():
     # ahead of an explorer turned 90° counter-clockwise is the beacon frame's +y: pushed to -y
     assert u - alone == pytest.approx([0.0, -0.4 * 0.5], abs=1e-12)
     assert c.step(d, math.pi / 2, [(1.6, 0.0)])[0] == pytest.approx(alone)  # beyond robot_r: nothing
+
+
+def _yield(u_w, v, robots, delta=0.0, **kw):
+    return yield_to_robots(np.array(u_w, dtype=float), np.array(v, dtype=float), robots, delta, AvoidanceGains(**kw))
+
+
+def test_a_robot_dead_ahead_fades_the_pull_brakes_and_steps_to_the_right():
+    # flying +x at 1.5 m/s, pulled +x by 0.1 rad; a robot 1.4 m dead ahead: f = (1.4 - 0.8) / 1.2 = 0.5
+    u_w, u_y, f = _yield([0.1, 0.0], [1.5, 0.0], [(1.4, 0.0)])
+    assert f == pytest.approx(0.5)
+    assert u_w == pytest.approx([0.05, 0.0])  # half the pull along the line is gone
+    # brake -0.15 * 0.5 * 1.5 along +x; a step of 0.1 * 0.5 to the right (-y)
+    assert u_y == pytest.approx([-0.1125, -0.05])
+    # at yield_stop_m or nearer: no pull along the line, the full brake and step
+    u_w, u_y, f = _yield([0.1, 0.03], [1.5, 0.0], [(0.6, 0.0)])
+    assert f == 0.0 and u_w == pytest.approx([0.0, 0.03])  # the pull across the line stays
+    assert u_y == pytest.approx([-0.225, -0.1])
+
+
+def test_the_step_aside_is_away_from_the_robot_and_in_the_beacon_frame():
+    # explorer turned 90° counter-clockwise of the beacon (δ = π/2), flying +y in the beacon frame:
+    # its nose points along the flight; a robot 0.3 rad clockwise of the nose is to its right
+    ahead_right = [(1.2, 0.3)]
+    _, u_y, f = _yield([0.0, 0.1], [0.0, 1.5], ahead_right, delta=math.pi / 2)
+    assert 0.0 < f < 1.0
+    assert u_y[1] < 0.0 and u_y[0] < 0.0  # brakes (-y) and steps left of +y: -x
+    _, u_y, _ = _yield([0.0, 0.1], [0.0, 1.5], [(1.2, -0.3)], delta=math.pi / 2)
+    assert u_y[0] > 0.0  # the robot to its left: it steps right, +x
+
+
+def test_two_robots_head_on_step_apart():
+    # A at the origin flying +x, B 1.5 m ahead, 0.1 m to A's left, flying -x: each sees the other
+    # on its left (point symmetry), so each steps to its right: A to -y, B to +y, apart
+    h, b = math.hypot(1.5, 0.1), math.atan2(0.1, 1.5)
+    _, ua, _ = _yield([0.1, 0.0], [1.5, 0.0], [(h, -b)])  # bearing clockwise: left is negative
+    _, ub, _ = _yield([-0.1, 0.0], [-1.5, 0.0], [(h, -b)], delta=math.pi)
+    assert ua[1] < 0.0 < ub[1]
+
+
+def test_no_yield_for_a_robot_behind_beside_beyond_or_when_hovering():
+    u = [0.1, 0.0]
+    for robots in ([(1.0, math.pi)], [(1.0, math.pi / 2)], [(2.1, 0.0)], []):
+        u_w, u_y, f = _yield(u, [1.5, 0.0], robots)
+        assert f == 1.0 and list(u_w) == u and not u_y.any(), robots
+    u_w, u_y, f = _yield(u, [0.2, 0.0], [(0.9, 0.0)])  # hovering: not flying at it
+    assert f == 1.0 and not u_y.any()
+    u_w, u_y, f = _yield(u, [1.5, 0.0], [(0.9, 0.0)], yield_slow_m=0.0)  # off
+    assert f == 1.0 and not u_y.any()
 
 
 # -- altitude PID ---------------------------------------------------------------------
