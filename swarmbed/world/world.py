@@ -614,7 +614,12 @@ class World:
         self._hasher.update(_TRUTH_ENCODER.encode(self._truth))
 
     def digest(self) -> str:
-        """sha256 over every tick's truth frame so far: the determinism fingerprint of a run."""
+        """sha256 over every tick's truth frame so far: the determinism fingerprint of a run.
+
+        Bit for bit on one kind of machine (`digest_platform`): the same code and locked
+        dependencies gave paper_corridor 6e36b2089ee1 on one session's machine and
+        553fa81b7be2 on an AMD EPYC whose numpy runs X86_V3 kernels.
+        """
         return self._hasher.copy().hexdigest()
 
     def positions(self) -> tuple[np.ndarray, np.ndarray]:
@@ -731,3 +736,14 @@ class World:
     def _dirty(self) -> None:
         self._truth = None
         self._senses = None
+
+
+def digest_platform() -> str:
+    """The kind of machine a digest holds on: the SIMD targets numpy dispatches to here.
+
+    numpy's float kernels (sin, cos, arctan2, ...) differ by an ulp between targets, and one
+    ulp moves a digest.
+    """
+    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__  # type: ignore[import-not-found]
+
+    return "+".join(t for t in __cpu_dispatch__ if __cpu_features__.get(t)) or "baseline"
