@@ -10,7 +10,9 @@ from __future__ import annotations
 import json
 
 from swarmbed.cli import main
+from swarmbed.core import scenario, wire
 from swarmbed.tools import floor_sweep, floorplan
+from swarmbed.tools.inprocess import Lockstep
 
 
 def test_a_short_run_on_a_generated_floor_measures_what_happened():
@@ -19,7 +21,7 @@ def test_a_short_run_on_a_generated_floor_measures_what_happened():
     assert r.name == f.name and r.rooms == len(f.rooms) and r.robots == 6
     assert len(r.curve) == 12 and all(b >= a for a, b in zip(r.curve, r.curve[1:], strict=False))
     assert 0.0 < r.curve[0] <= r.coverage <= 1.0  # the base alone sees part of the lobby from the start
-    assert r.crashes == {}  # nobody hits a wall on a floor nobody tuned for
+    assert r.crashes == {} and r.crash_log == []  # nobody hits a wall on a floor nobody tuned for
     assert r.rooms_visited + len(r.rooms_missed) == r.rooms
     assert r.t90_s is None or r.coverage >= 0.9
 
@@ -54,3 +56,20 @@ def test_the_sweep_verb_writes_its_table_json_and_plot(tmp_path, capsys):
     assert (out / "floor-2.png").stat().st_size > 10_000
     assert "| 2 |" in (out / "sweep.md").read_text() and "median coverage" in capsys.readouterr().out
     assert main(["scenario", "sweep", "office", "--seeds", "x", "--out", str(out)]) == 2
+
+
+def test_a_crash_is_logged_with_where_how_fast_and_each_robots_mode():
+    sim = Lockstep(scenario.load("minimal"))
+    a, b = sim.ids[:2]
+    ev = wire.Event(7, 12.345, "world", "crash", [a, b], {"into": "robot", "speed_ms": 2.7712})
+    entry = floor_sweep._crash_entry(ev, sim.ids, sim.world, {a: "waypoint"})
+    xy, z = sim.world.s.xy_m, sim.world.s.z_m
+    assert entry["t_s"] == 12.35 and entry["into"] == "robot" and entry["speed_ms"] == 2.77
+    assert [r["id"] for r in entry["robots"]] == [a, b]
+    assert [r["mode"] for r in entry["robots"]] == ["waypoint", "?"]  # b never reported a mode
+    assert entry["robots"][1]["xyz_m"] == [round(float(xy[1, 0]), 2), round(float(xy[1, 1]), 2), round(float(z[1]), 2)]
+    r = floor_sweep.run_floor(seed=4, robots=3, duration_s=1.0)
+    r.crash_log = [entry]
+    r.crashes = {"robot": 1}
+    md = floor_sweep.table([r], floor_sweep.summarise([r]))
+    assert f"- seed 4, 12.3 s: into robot at 2.77 m/s; robot {a} waypoint at (" in md
