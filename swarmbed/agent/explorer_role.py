@@ -50,6 +50,10 @@ class Mode(enum.StrEnum):
 
 M = Mode
 BODY_BAND_M = 0.5  # robots closer than this in altitude overlap: they can collide
+# A robot seen this many cycles back still pushes and is still yielded to: in a crowd the
+# shared IR channel shows each robot only every ceil(crowd / slots) cycles (every 4th with 40
+# robots in a lobby), and two explorers flying head on saw each other 1 cycle in 4 and crashed.
+ROBOT_MEMORY_TICKS = 4
 AIRBORNE = frozenset({M.TAKEOFF, M.WAYPOINT, M.PERCH_CLIMB, M.HOLD})
 # Every change of mode there is. The world's flags (crashed, perched) override any mode.
 TRANSITIONS: dict[Mode, frozenset[Mode]] = {
@@ -165,6 +169,7 @@ class ExplorerRole:
         self.yaw = YawController(p.yaw)
         self.waypoints = WaypointController(p.waypoint, self.tick_s, rng)
         self.avoidance = AvoidanceController(p.avoidance)
+        self._robots_seen: dict[int, tuple[int, wire.IrDetection]] = {}  # robot: (tick, its newest detection)
         self.altitude = AltitudeController(p.altitude, self.tick_s)
         self.delta = 0.0
         self.h_target = 0.0  # where the waypoints want the altitude
@@ -243,13 +248,19 @@ class ExplorerRole:
         Only on a waypoint leg: taking off from the waiting cluster, holding in a queue or
         climbing to perch, the neighbours are meant to be close. Beacons are left out: they hang still,
         and the proximity field sees them as it sees a wall. So is a robot out of this
-        one's altitude band (BODY_BAND_M), which it cannot hit.
+        one's altitude band (BODY_BAND_M), which it cannot hit. A robot missing from this
+        cycle's frame counts where it was last seen, for ROBOT_MEMORY_TICKS.
         """
+        tick = sense.tick
+        seen = self._robots_seen
+        seen.update({d.emitter_id: (tick, d) for d in sense.detections})
+        for k in [k for k, (t, _) in seen.items() if tick - t > ROBOT_MEMORY_TICKS]:
+            del seen[k]
         if self.mode != M.WAYPOINT:
             return []
         out = []
-        for d in sense.detections:
-            if d.emitter_id in self.beacons or abs(d.range_m * math.sin(d.elevation_rad)) >= BODY_BAND_M:
+        for k, (_, d) in seen.items():
+            if k in self.beacons or abs(d.range_m * math.sin(d.elevation_rad)) >= BODY_BAND_M:
                 continue
             out.append((d.range_m * math.cos(d.elevation_rad), d.bearing_rad))
         return out

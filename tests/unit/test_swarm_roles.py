@@ -12,7 +12,7 @@ import pytest
 
 from swarmbed.agent import packets as pk
 from swarmbed.agent.beacon_role import BeaconRole
-from swarmbed.agent.explorer_role import M
+from swarmbed.agent.explorer_role import ROBOT_MEMORY_TICKS, M
 from swarmbed.agent.hop_counts import FLAG_BASE, FLAG_EDGE, FLAG_LEAVING, HopPacket
 from swarmbed.agent.role_io import Heard, RoleOutput
 from swarmbed.agent.runner import Runner
@@ -315,6 +315,20 @@ def test_only_robots_in_flight_in_its_altitude_band_push_an_explorer_on_a_leg():
     for mode in (M.TAKEOFF, M.HOLD, M.PERCH_CLIMB):  # the neighbours are meant to be close there
         ex.mode = mode
         assert ex._robots_nearby(frame) == []
+
+
+def test_a_robot_the_shared_channel_hides_for_a_few_cycles_still_counts():
+    # In a crowd the IR channel shows each robot only every few cycles: one seen at tick 10
+    # still counts, where it was seen, up to ROBOT_MEMORY_TICKS later, and not after.
+    ex = swarm_explorer(scenario.agent_view(HALL, 1), np.random.default_rng(1))
+    ex.mode = M.WAYPOINT
+    assert ex._robots_nearby(sense(1, 10, [(2, 1.0, 0.5, 0.0)], altitude=1.0, flags=0)) == [(1.0, 0.5)]
+    for tick in range(11, 11 + ROBOT_MEMORY_TICKS):
+        assert ex._robots_nearby(sense(1, tick, [], altitude=1.0, flags=0)) == [(1.0, 0.5)], tick
+    assert ex._robots_nearby(sense(1, 11 + ROBOT_MEMORY_TICKS, [], altitude=1.0, flags=0)) == []
+    # a newer sighting replaces the old one
+    ex._robots_nearby(sense(1, 30, [(2, 1.0, 0.5, 0.0)], altitude=1.0, flags=0))
+    assert ex._robots_nearby(sense(1, 31, [(2, 0.8, 0.4, 0.0)], altitude=1.0, flags=0)) == [(0.8, 0.4)]
 
 
 def test_a_spot_in_front_of_a_door_goes_out_flagged_so_it_may_neighbour_a_beacon():
