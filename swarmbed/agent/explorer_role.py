@@ -50,9 +50,10 @@ class Mode(enum.StrEnum):
 
 M = Mode
 BODY_BAND_M = 0.5  # robots closer than this in altitude overlap: they can collide
-# A robot seen this many cycles back still pushes and is still yielded to: in a crowd the
-# shared IR channel shows each robot only every ceil(crowd / slots) cycles (every 4th with 40
-# robots in a lobby), and two explorers flying head on saw each other 1 cycle in 4 and crashed.
+# A robot seen this many ticks back still pushes and is still yielded to: in a crowd the
+# shared IR channel shows each robot only every ceil(crowd / slots) sensor cycles, one a tick
+# (every 4th with 40 robots in a lobby), and two explorers flying head on saw each other 1
+# tick in 4 and crashed.
 ROBOT_MEMORY_TICKS = 4
 AIRBORNE = frozenset({M.TAKEOFF, M.WAYPOINT, M.PERCH_CLIMB, M.HOLD})
 # Every change of mode there is. The world's flags (crashed, perched) override any mode.
@@ -243,7 +244,9 @@ class ExplorerRole:
         return note.info
 
     def _robots_nearby(self, sense: wire.Sense) -> list[tuple[float, float]]:
-        """(horizontal range, bearing) of the robots in flight near this one, for the avoidance's robot push.
+        """(horizontal range, bearing) of the robots near this one that it may hit, for the push and the yield.
+
+        Called every cycle in flight: it also keeps the newest sighting of every robot seen.
 
         Only on a waypoint leg: taking off from the waiting cluster, holding in a queue or
         climbing to perch, the neighbours are meant to be close. Beacons are left out: they hang still,

@@ -126,7 +126,7 @@ def yield_to_robots(
     """
     g = gains
     speed = math.hypot(float(v_b[0]), float(v_b[1]))
-    if g.yield_slow_m <= 0 or speed < YIELD_MIN_SPEED_MS or not robots:
+    if g.yield_slow_m <= 0 or not robots or not math.isfinite(speed) or speed < YIELD_MIN_SPEED_MS:
         return u_w_b, np.zeros(2), 1.0
     ux, uy = float(v_b[0]) / speed, float(v_b[1]) / speed
     c, s = math.cos(delta_rad), math.sin(delta_rad)

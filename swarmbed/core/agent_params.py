@@ -75,6 +75,14 @@ class AvoidanceGains:  # eqs. 12-13
     yield_brake_kp: float = 0.15
     yield_side_kp: float = 0.1
 
+    def __post_init__(self) -> None:
+        if self.yield_slow_m > 0 and not 0 <= self.yield_stop_m < self.yield_slow_m:
+            raise ValueError(
+                f"yield_stop_m = {self.yield_stop_m}, yield_slow_m = {self.yield_slow_m}: the yield fades "
+                "from yield_slow_m down to yield_stop_m, expected 0 <= yield_stop_m < yield_slow_m "
+                "(or yield_slow_m = 0: no yield)"
+            )
+
 
 @dataclass(frozen=True)
 class AltitudeGains:

@@ -169,7 +169,7 @@ def _crash_entry(ev, ids: list[int], world, mode_now: dict[int, str]) -> dict:
     return {
         "t_s": round(float(ev.sim_time_s), 2),
         "into": str(ev.detail.get("into", "?")),
-        "speed_ms": round(float(ev.detail.get("speed_ms", math.nan)), 2),
+        "speed_ms": round(float(ev.detail["speed_ms"]), 2) if "speed_ms" in ev.detail else None,
         "robots": robots,
     }
 
@@ -303,7 +303,8 @@ def table(results: list[FloorResult], total: dict) -> str:
             who = "; ".join(
                 f"robot {b['id']} {b['mode']} at ({', '.join(f'{v:.1f}' for v in b['xyz_m'])})" for b in c["robots"]
             )
-            lines.append(f"- seed {r.seed}, {c['t_s']:.1f} s: into {c['into']} at {c['speed_ms']:.2f} m/s; {who}")
+            speed = "?" if c["speed_ms"] is None else f"{c['speed_ms']:.2f}"
+            lines.append(f"- seed {r.seed}, {c['t_s']:.1f} s: into {c['into']} at {speed} m/s; {who}")
     return "\n".join(lines)
 
 

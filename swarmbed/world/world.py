@@ -742,7 +742,8 @@ def digest_platform() -> str:
     """The kind of machine a digest holds on: the SIMD targets numpy dispatches to here.
 
     numpy's float kernels (sin, cos, arctan2, ...) differ by an ulp between targets, and one
-    ulp moves a digest.
+    ulp moves a digest. (numpy 2's own record of them: numpy._core is private, and
+    numpy.lib.introspect offers no more than this.)
     """
     from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__  # type: ignore[import-not-found]
 

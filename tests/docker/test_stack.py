@@ -25,6 +25,7 @@ from mcap.reader import make_reader
 
 from swarmbed.core.scenario import Fault, load
 from swarmbed.tools.deploy import host, layout, stack
+from swarmbed.tools.inprocess import run_inprocess
 from swarmbed.world.world import digest_platform
 
 DIGESTS = Path(__file__).resolve().parent.parent / "scenarios" / "digests.json"
@@ -199,8 +200,11 @@ def test_corridor_through_a_stack_gives_the_launchers_digest(swarm_run):
     clock = next(n for t, n in counts.items() if t.endswith("clock"))
     assert clock >= sc.ticks * 0.99, (clock, sc.ticks)  # the recorder was up before the first tick
     summary = json.loads(rd.summary.read_text())
+    # the lockstep digest the local launcher gives on this host (in-process: the same truth),
+    # and the table's, where it knows this kind of machine (a digest holds on one kind: World.digest)
+    assert summary["digest"] == run_inprocess(sc).digest
     known = json.loads(DIGESTS.read_text())["paper_corridor"]["digests"]
-    if digest_platform() in known:  # a digest holds on one kind of machine (World.digest)
+    if digest_platform() in known:
         assert summary["digest"] == known[digest_platform()]
     assert summary["exit_codes"]["world"] == 0 and all(summary["exit_codes"][f"robot-{k}"] == 0 for k in sc.robot_ids)
     assert {"router.log", "world.log", "radio.log", "recorder.log"} | {f"robot-{k}.log" for k in sc.robot_ids} <= set(

@@ -73,8 +73,10 @@ def write_table() -> None:
         got = digest_of(p)
         prev = old.get(p.stem, {})
         same = {k: prev.get(k) for k in ("ticks", "seed")} == {k: got[k] for k in ("ticks", "seed")}
-        kept = dict(prev.get("digests", {})) if same and prev.get("digests", {}).get(here) == got["digest"] else {}
-        kept[here] = got["digest"]  # a move here makes the other kinds' digests stale: they go
+        mine = prev.get("digests", {}).get(here)
+        # a move here makes the other kinds' digests stale: they go; a kind new to the table is added
+        kept = dict(prev.get("digests", {})) if same and mine in (None, got["digest"]) else {}
+        kept[here] = got["digest"]
         rows[p.stem] = {"ticks": got["ticks"], "seed": got["seed"], "digests": dict(sorted(kept.items()))}
         print(f"{p.stem:16s} {got['ticks']:5d} ticks  {got['digest'][:12]}  ({here}; {len(kept)} kinds)")
     TABLE.write_text(json.dumps(rows, indent=2, sort_keys=True) + "\n")

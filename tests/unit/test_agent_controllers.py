@@ -147,6 +147,14 @@ def test_no_yield_for_a_robot_behind_beside_beyond_or_when_hovering():
     assert f == 1.0 and not u_y.any()
     u_w, u_y, f = _yield(u, [1.5, 0.0], [(0.9, 0.0)], yield_slow_m=0.0)  # off
     assert f == 1.0 and not u_y.any()
+    u_w, u_y, f = _yield(u, [math.nan, 0.0], [(0.9, 0.0)])  # no velocity estimate: nothing to go by
+    assert f == 1.0 and not u_y.any()
+
+
+def test_a_yield_that_fades_nowhere_is_refused_with_the_fix():
+    with pytest.raises(ValueError, match="expected 0 <= yield_stop_m < yield_slow_m"):
+        AvoidanceGains(yield_slow_m=1.0, yield_stop_m=1.0)
+    AvoidanceGains(yield_slow_m=0.0, yield_stop_m=5.0)  # off: the fade is never used
 
 
 # -- altitude PID ---------------------------------------------------------------------
