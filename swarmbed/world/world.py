@@ -741,9 +741,10 @@ class World:
 def digest_platform() -> str:
     """The kind of machine a digest holds on: the SIMD targets numpy dispatches to here.
 
-    numpy's float kernels (sin, cos, arctan2, ...) differ by an ulp between targets, and one
-    ulp moves a digest. (numpy 2's own record of them: numpy._core is private, and
-    numpy.lib.introspect offers no more than this.)
+    One ulp moves a digest, and numpy's float kernels (sin, cos, arctan2, ...) may differ by
+    one between targets: the likeliest cause of the two digests seen (AVX-512 against X86_V3;
+    not verified, as no AVX-512 machine was at hand). (numpy 2's own record of its targets:
+    numpy._core is private, and numpy.lib.introspect offers no more than this.)
     """
     from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__  # type: ignore[import-not-found]
 
