@@ -165,20 +165,27 @@ def open_session(connect: list[str], secret: Secret | None, *, timeout_s: float 
     """A client session on the run's router.
 
     Waits up to `timeout_s` for a router that is not listening yet (containers start in
-    any order), but gives up at once when a router is listening and refuses the user:
-    no amount of waiting fixes a wrong password.
+    any order), but gives up as soon as a router that is listening refuses the user: no
+    amount of waiting fixes a wrong password. A refusal is a failed attempt with a router
+    listening both before and after it. An attempt that failed because the router was not
+    up yet, with the router up by the time it is asked, is retried: that was a router
+    starting, not refusing.
     """
     init_log()
     config = client_config(connect, secret)
     who = f"user {secret.user!r}" if secret else "no user"
     deadline = time.monotonic() + timeout_s
     delay_s = 0.05
+    listening_before: set[str] = set()  # endpoints up after the last failed attempt, so before this one
     while True:
         try:
             return zenoh.open(config)
         except zenoh.ZError as exc:
-            reasons = {ep: reachable(ep) for ep in connect}
-            listening = [ep for ep, up in reasons.items() if up]
+            up = {ep for ep in connect if reachable(ep)}
+            listening = [ep for ep in connect if ep in up and ep in listening_before]
+            listening_before = up
+            if up and not listening:
+                continue  # a router came up during the attempt: try again at once
             if listening:
                 raise BusError(
                     f"the router at {', '.join(listening)} refused {who}: wrong password or unknown user "

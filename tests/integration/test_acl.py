@@ -366,3 +366,25 @@ def test_open_session_waits_for_a_router_that_starts_later(start_router, run_dir
     t.join(35)
     assert not t.is_alive() and "error" not in result, result
     result["session"].close()
+
+
+def test_an_attempt_that_fails_as_the_router_comes_up_is_not_a_refusal(router, run_dir, monkeypatch):
+    """The race CI hit: the attempt fails with no router, the router is listening by the check.
+
+    The first attempt is made to fail as it would have with no router yet; the router is
+    listening when open_session looks. That is a router starting, and the next attempt
+    (the real one) gets in.
+    """
+    endpoint, _run, _rd = router
+    real_open, attempts = bus.zenoh.open, []
+
+    def open_failing_first(config):
+        attempts.append(config)
+        if len(attempts) == 1:
+            raise bus.zenoh.ZError("Unable to connect to any of [tcp/...]")
+        return real_open(config)
+
+    monkeypatch.setattr(bus.zenoh, "open", open_failing_first)
+    session = bus.open_session([endpoint], credentials.load_secret(run_dir.secret("world")), timeout_s=5.0)
+    session.close()
+    assert len(attempts) == 2
