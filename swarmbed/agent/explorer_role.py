@@ -25,7 +25,7 @@ from swarmbed.agent.altitude_control import AltitudeController
 from swarmbed.agent.beacon_selection import Sighting, select_reference
 from swarmbed.agent.flight import combine, to_body
 from swarmbed.agent.frames import delta_rad, explorer_in_beacon, rot_z
-from swarmbed.agent.obstacle_avoidance import AvoidanceController, yield_to_robots
+from swarmbed.agent.obstacle_avoidance import ROBOT_HEIGHT_M, AvoidanceController, yield_to_robots
 from swarmbed.agent.role_io import Heard, Outgoing, RoleOutput
 from swarmbed.agent.velocity_control import PositionFilter, VelocityController
 from swarmbed.agent.waypoints import WaypointController
@@ -49,7 +49,10 @@ class Mode(enum.StrEnum):
 
 
 M = Mode
-BODY_BAND_M = 0.5  # robots closer than this in altitude overlap: they can collide
+# Robots closer than this in altitude can collide: the bodies overlap within the robot's
+# height, and 0.15 m more covers 2.5 s.d. of the IR elevation at 2 m. It was 0.5 m, under
+# the height, and two explorers 0.55 m apart in altitude crashed (generated floor 9).
+BODY_BAND_M = ROBOT_HEIGHT_M + 0.15
 # A robot seen this many ticks back still pushes and is still yielded to: in a crowd the
 # shared IR channel shows each robot only every ceil(crowd / slots) sensor cycles, one a tick
 # (every 4th with 40 robots in a lobby), and two explorers flying head on saw each other 1

@@ -43,6 +43,8 @@ import numpy as np
 
 from swarmbed.core.agent_params import AvoidanceGains
 
+ROBOT_HEIGHT_M = 0.566  # a robot's body, bottom to top: the ARGoS eye-bot's, as the world's robot.height_m
+
 
 @functools.cache
 def _directions(n: int) -> tuple[tuple[float, float], ...]:
