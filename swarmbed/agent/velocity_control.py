@@ -23,6 +23,14 @@ p̂(n-1) + v̂(n-1) T_s instead of from p̂(n-1), so a heavily filtered position
 a robot flying at constant speed (a plain first-order filter of weight γ lags by
 (1 - γ)/γ samples, 0.4 s at γ = 0.05, enough to overshoot every waypoint). Together they
 make the pair (p̂, v̂) the classic α-β tracker with α = γ_p and β = γ_p γ_v.
+
+The weights are per control cycle. A fix that comes n cycles after the last (the shared
+IR channel shows a robot's reference beacon one cycle in three in a crowd of 40) weighs
+1 - (1 - γ)^n, as n fixes of it would (ours). Weighed as one, the estimate lagged three
+times as far in seconds: in the crowd it trailed the robot by 1.2 m and its speed by
+0.6 s, the damping pushed against a velocity the robot no longer had, and explorers
+flew loops at 2 m/s into each other (generated floor 9: a quarter of the waypoint legs'
+time above 1.5 m/s; with the compounded weights none).
 """
 
 from __future__ import annotations
@@ -61,11 +69,15 @@ class PositionFilter:
             self.reset(sample)  # the first sample is the estimate
             return sample.copy(), self.v_hat.copy()
         dt = self.tick_s if dt_s is None else dt_s
+        a, b = self.weight, self.velocity_weight
+        if dt != self.tick_s:  # the weights are per T_s: over n of them a sample weighs 1 - (1 - w)^n
+            n = dt / self.tick_s
+            a, b = 1.0 - (1.0 - a) ** n, 1.0 - (1.0 - b) ** n
         prev = self.p_hat
         centre = prev + self.v_hat * dt if self.predict else prev
-        self.p_hat = centre + self.weight * (sample - centre)
+        self.p_hat = centre + a * (sample - centre)
         v_raw = (self.p_hat - prev) / dt  # eq. 7
-        self.v_hat = self.v_hat + self.velocity_weight * (v_raw - self.v_hat)
+        self.v_hat = self.v_hat + b * (v_raw - self.v_hat)
         return self.p_hat.copy(), self.v_hat.copy()
 
 

@@ -16,9 +16,25 @@ def test_position_filter_and_eq7_by_hand():
     p, v = f.update([1.0, 0.0, 0.0])  # p̂ = 0 + 0.5 (1 - 0) = 0.5; v = 0.5 / 0.02 = 25
     assert p == pytest.approx([0.5, 0, 0])
     assert v == pytest.approx([25.0, 0, 0])
-    p, v = f.update([1.0, 0.0, 0.0], dt_s=0.04)  # p̂ = 0.75; v = 0.25 / 0.04 over a missed frame
-    assert p == pytest.approx([0.75, 0, 0])
-    assert v == pytest.approx([6.25, 0, 0])
+    # Over a missed frame the weight is that of two: 1 - (1 - 0.5)² = 0.75, so
+    # p̂ = 0.5 + 0.75 (1 - 0.5) = 0.875 and v = 0.375 / 0.04.
+    p, v = f.update([1.0, 0.0, 0.0], dt_s=0.04)
+    assert p == pytest.approx([0.875, 0, 0])
+    assert v == pytest.approx([9.375, 0, 0])
+
+
+def test_fixes_one_tick_in_three_are_filtered_with_the_same_time_constant():
+    """In a crowd the shared IR channel gives a fix every few ticks: the filter's time
+    constant is in seconds, not in samples, or its estimate lags three times as far."""
+    every, sparse = PositionFilter(0.1, TS, 0.15), PositionFilter(0.1, TS, 0.15)
+    for f in (every, sparse):
+        f.update([0.0, 0.0, 0.0])
+    for _ in range(30):
+        p_every, _ = every.update([1.0, 0.0, 0.0])
+    for _ in range(10):
+        p_sparse, _ = sparse.update([1.0, 0.0, 0.0], dt_s=3 * TS)
+    assert p_sparse[0] == pytest.approx(p_every[0], rel=1e-9)  # 1 - 0.9^30 either way
+    assert p_every[0] > 0.9
 
 
 def test_second_velocity_filter():
