@@ -741,10 +741,11 @@ class World:
 def digest_platform() -> str:
     """The kind of machine a digest holds on: the SIMD targets numpy dispatches to here.
 
-    One ulp moves a digest, and numpy's float kernels (sin, cos, arctan2, ...) may differ by
-    one between targets: the likeliest cause of the two digests seen (AVX-512 against X86_V3;
-    not verified, as no AVX-512 machine was at hand). (numpy 2's own record of its targets:
-    numpy._core is private, and numpy.lib.introspect offers no more than this.)
+    One ulp moves a digest, and numpy's float kernels (sin, cos, arctan2, ...) differ by one
+    between targets. Seen: paper_corridor's digest is 6e36b2089ee1 on an AVX-512 machine
+    ("X86_V3+X86_V4") and 553fa81b7be2 on that same machine with NPY_DISABLE_CPU_FEATURES=X86_V4,
+    as on an AVX2 one ("X86_V3"). (numpy 2's own record of its targets: numpy._core is
+    private, and numpy.lib.introspect offers no more than this.)
     """
     from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__  # type: ignore[import-not-found]
 
