@@ -25,12 +25,12 @@ a robot flying at constant speed (a plain first-order filter of weight γ lags b
 make the pair (p̂, v̂) the classic α-β tracker with α = γ_p and β = γ_p γ_v.
 
 The weights are per control cycle. A fix that comes n cycles after the last (the shared
-IR channel shows a robot's reference beacon one cycle in three in a crowd of 40) weighs
-1 - (1 - γ)^n, as n fixes of it would (ours). Weighed as one, the estimate lagged three
-times as far in seconds: in the crowd it trailed the robot by 1.2 m and its speed by
-0.6 s, the damping pushed against a velocity the robot no longer had, and explorers
-flew loops at 2 m/s into each other (generated floor 9: a quarter of the waypoint legs'
-time above 1.5 m/s; with the compounded weights none).
+IR channel showed an explorer its reference one cycle in three in floor 9's crowded
+lobby) weighs 1 - (1 - γ)^n, about as n fixes of it would (ours). Weighed as one, the
+estimate lagged three times as far in seconds: in the crowd it trailed the robot by 1.2
+m and its speed by 0.6 s, the damping pushed against a velocity the robot no longer had,
+and explorers flew loops at up to 2.2 m/s into each other (generated floor 9: a quarter
+of the waypoint legs' time above 1.5 m/s; with the compounded weights none).
 """
 
 from __future__ import annotations

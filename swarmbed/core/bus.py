@@ -168,8 +168,8 @@ def open_session(connect: list[str], secret: Secret | None, *, timeout_s: float 
     any order), but gives up as soon as a router that is listening refuses the user: no
     amount of waiting fixes a wrong password. A refusal is a failed attempt with a router
     listening both before and after it. An attempt that failed because the router was not
-    up yet, with the router up by the time it is asked, is retried: that was a router
-    starting, not refusing.
+    up yet, with the router up by the time it is asked, is retried after the usual wait:
+    that was a router starting, not refusing.
     """
     init_log()
     config = client_config(connect, secret)
@@ -183,9 +183,7 @@ def open_session(connect: list[str], secret: Secret | None, *, timeout_s: float 
         except zenoh.ZError as exc:
             up = {ep for ep in connect if reachable(ep)}
             listening = [ep for ep in connect if ep in up and ep in listening_before]
-            listening_before = up
-            if up and not listening:
-                continue  # a router came up during the attempt: try again at once
+            listening_before = up  # a router that came up during this attempt gets another
             if listening:
                 raise BusError(
                     f"the router at {', '.join(listening)} refused {who}: wrong password or unknown user "

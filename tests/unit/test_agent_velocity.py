@@ -37,6 +37,22 @@ def test_fixes_one_tick_in_three_are_filtered_with_the_same_time_constant():
     assert p_every[0] > 0.9
 
 
+def test_the_tracker_with_a_fix_every_third_tick_follows_a_robot_as_one_with_every_fix():
+    """The agent's α-β tracker (prediction on): a robot at rest sets off at 1 m/s. After
+    0.6 s the tracker fed one fix in three is where the one fed every fix is (0.61 m,
+    1.22 m/s); weighed as one fix each, its fixes left it at 0.33 m and 0.54 m/s."""
+    gains = VelocityGains()
+    est = {}
+    for every in (1, 3):
+        f = PositionFilter(gains.position_lowpass, TS, gains.velocity_lowpass, predict=True)
+        f.update([0.0, 0.0, 0.0])
+        for k in range(every, 31, every):
+            p, v = f.update([k * TS * 1.0, 0.0, 0.0], dt_s=every * TS)
+        est[every] = (p[0], v[0])
+    assert est[3][0] == pytest.approx(est[1][0], abs=0.05)
+    assert est[3][1] == pytest.approx(est[1][1], abs=0.1)
+
+
 def test_second_velocity_filter():
     f = PositionFilter(1.0, TS, velocity_weight=0.5)
     f.update([0.0, 0.0, 0.0])

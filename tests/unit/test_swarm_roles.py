@@ -309,12 +309,17 @@ def test_only_robots_in_flight_in_its_altitude_band_push_an_explorer_on_a_leg():
     ex = swarm_explorer(scenario.agent_view(HALL, 1), np.random.default_rng(1))
     ex.beacons[3] = None  # a beacon it has heard of: it hangs still, the proximity field sees it
     # Robot 5 is 1.1 sin(0.52) = 0.55 m above: two explorers that far apart in altitude crashed
-    # (generated floor 9), the bodies are 0.566 m tall. Robot 4 is 1.2 sin(0.7) = 0.77 m above.
-    robots = [(2, 1.0, 0.5, 0.2), (5, 1.1, -0.4, 0.52), (4, 1.2, 1.0, 0.7), (3, 1.0, 2.0, 0.0)]
+    # (generated floor 9), the bodies are 0.566 m tall. Robot 6 is sin(0.7) = 0.64 m above, in
+    # the margin for the elevation's noise; robot 4 is 1.2 sin(0.7) = 0.77 m above, out.
+    robots = [(2, 1.0, 0.5, 0.2), (5, 1.1, -0.4, 0.52), (6, 1.0, 1.5, 0.7), (4, 1.2, 1.0, 0.7), (3, 1.0, 2.0, 0.0)]
     frame = sense(1, 0, robots, altitude=1.0, flags=0)
     ex.mode = M.WAYPOINT
     nearby = sorted(ex._robots_nearby(frame), key=lambda hb: hb[1])
-    assert nearby == [pytest.approx((1.1 * math.cos(0.52), -0.4)), pytest.approx((math.cos(0.2), 0.5))]
+    assert nearby == [
+        pytest.approx((1.1 * math.cos(0.52), -0.4)),
+        pytest.approx((math.cos(0.2), 0.5)),
+        pytest.approx((math.cos(0.7), 1.5)),
+    ]
     for mode in (M.TAKEOFF, M.HOLD, M.PERCH_CLIMB):  # the neighbours are meant to be close there
         ex.mode = mode
         assert ex._robots_nearby(frame) == []
