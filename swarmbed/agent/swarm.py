@@ -55,13 +55,14 @@ from swarmbed.agent.hop_counts import (
     HopPacket,
     NeighbourTable,
 )
-from swarmbed.agent.obstacle_avoidance import ROBOT_HEIGHT_M  # this far above or below, out of the range sensors' plane
+from swarmbed.agent.obstacle_avoidance import ROBOT_HEIGHT_M
 from swarmbed.core import wire
 from swarmbed.core.agent_params import SwarmParams
 
 EXPAND, PASS, HOLD = "expand", "pass", "hold"
 ROBOT_MATCH_M = 0.6  # a short reading this close to an IR-detected robot's range is that robot, not a wall
 ROBOT_RADIUS_M = 0.25  # angular size of a robot body when matching readings to detections
+# A robot more than ROBOT_HEIGHT_M above or below is out of the range sensors' plane: it hides no wall.
 RANGE_SAMPLE_TICKS = 5  # readings enter the smoothing window at 10 Hz: enough to see past a passing robot
 SAME_DIRECTION_RAD = 0.2  # two reports of a taken spot this close in direction are about the same spot
 SEEN_RECENTLY_S = 0.5  # an explorer remembers a beacon's range this long through IR dropouts below it

@@ -27,8 +27,8 @@ make the pair (p̂, v̂) the classic α-β tracker with α = γ_p and β = γ_p 
 The weights are per control cycle. A fix that comes n cycles after the last (the shared
 IR channel showed an explorer its reference one cycle in three in floor 9's crowded
 lobby) weighs 1 - (1 - γ)^n, about as n fixes of it would (ours). Weighed as one, the
-estimate lagged three times as far in seconds: in the crowd it trailed the robot by 1.2
-m and its speed by 0.6 s, the damping pushed against a velocity the robot no longer had,
+estimate lagged three times as far in seconds: in the crowd it trailed the robot by up to
+1.2 m, the damping pushed against a velocity the robot no longer had,
 and explorers flew loops at up to 2.2 m/s into each other (generated floor 9: a quarter
 of the waypoint legs' time above 1.5 m/s; with the compounded weights none).
 """
