@@ -70,6 +70,7 @@ SEEN_RECENTLY_S = 0.5  # an explorer remembers a beacon's range this long throug
 # IR channel shows each only every ceil(m / 13) cycles; an explorer moves < 0.2 m in 0.2 s,
 # well within ROBOT_MATCH_M of where it was seen.
 MASK_MEMORY_TICKS = 10
+SPOT_SLACK_M = 0.3  # a spot offered is kept while it is this much short of the gaps a new one needs (`_kept_expansion`)
 SEEN_THROUGH_MARGIN_M = 0.5  # a beacon seen this near a doorway's jambs may be seen through it (their estimate's error)
 
 
@@ -444,20 +445,39 @@ class BeaconLogic:
         def spot(direction: float) -> float:
             return sectors.spot_distance_m(ranges, direction, p.beacon_spacing_m, p.wall_margin_m, self.range_cap_m)
 
-        def accept(direction: float) -> bool:
+        def accept(direction: float, slack_m: float = 0.0) -> bool:
             s = spot(direction)
-            if s < p.min_spot_gap_m:  # too close to this beacon: the spot is already covered from here
+            gap_m = p.min_spot_gap_m - slack_m
+            if s < gap_m:  # too close to this beacon: the spot is already covered from here
                 return False
             x, y = sectors.polar_to_xy(s, direction)
-            return all(math.hypot(x - bx, y - by) >= p.min_spot_gap_m for bx, by in beacons_xy)
+            return all(math.hypot(x - bx, y - by) >= gap_m for bx, by in beacons_xy)
 
         found = sectors.choose_expansion(
             labels, p.min_empty_sector_rad, p.open_sector_rad, p.cardinal_clear_rad, accept, deep_labels=deep
-        )
+        ) or self._kept_expansion(labels, accept)
         self.through_gap = self.door_front = False
         if found:
             return found, spot(found.direction_rad)
         return self._gap_expansion(ranges, labels, beacons_xy)
+
+    def _kept_expansion(self, labels: np.ndarray, accept) -> sectors.Expansion | None:
+        """With no new spot to offer: the sector spot offered last period, if acceptable within `SPOT_SLACK_M`.
+
+        A new spot is accepted at `min_spot_gap_m` from this beacon and the others; the one
+        offered is kept at that less the slack. Without it, a spot whose wall lies right at
+        the threshold (a lobby beacon's wall 3.30-3.33 m away: a spot 2.50-2.53 m out,
+        generated floor 7) is offered and withdrawn as the readings' noise goes; the beacon
+        is an edge one second and not the next, and the gradient of every beacon downhill of
+        it swings to and fro: explorers flying a leg turned round each time theirs changed.
+        Ours, beyond the paper.
+        """
+        e = self.expansion
+        if e is None or self.refilling or self.through_gap:
+            return None
+        if labels[int(round(e.direction_rad / sectors.CELL_RAD)) % sectors.CELLS] != sectors.EMPTY:
+            return None  # closed (an explorer found it taken), beside a beacon now, or a wall came
+        return e if accept(e.direction_rad, SPOT_SLACK_M) else None
 
     def _gap_expansion(
         self, ranges: np.ndarray, labels: np.ndarray, beacons_xy: list[tuple[float, float]]

@@ -82,6 +82,41 @@ def test_edge_beacon_guides_to_the_empty_sector_at_the_spacing():
     assert out.hop.flags & FLAG_EDGE
 
 
+def test_a_spot_at_the_threshold_is_kept_through_the_readings_noise_not_past_it():
+    """Generated floor 7's lobby beacon had a wall 3.30-3.33 m ahead: a spot 2.50-2.53 m out,
+    against min_spot_gap_m = 2.5. Offered and withdrawn with the noise, it swung the gradient
+    of every beacon downhill of it. Offered once, it is kept while within SPOT_SLACK_M of the
+    threshold, and withdrawn when it falls further (here, a wall 2.9 m ahead: a 2.1 m spot)."""
+    from swarmbed.agent.swarm import SPOT_SLACK_M
+
+    logic = BeaconLogic(9, P)
+
+    def scan(ahead_m):
+        r = [1.5] * 32
+        r[31] = r[0] = r[1] = ahead_m  # three rays: an empty sector of 0.59 rad at the nose
+        r[16] = 4.0  # one ray behind reaches farther: the nose's wall is no sensor's reach
+        return r
+
+    def modes(ahead_m, ticks, start):
+        out = []
+        for tick in range(start, start + ticks):
+            o = logic.step(sense(tick, scanner=scan(ahead_m)), [])
+            if o.hop is not None:
+                out.append(o.mode)
+        return out
+
+    assert P.min_spot_gap_m + P.wall_margin_m == pytest.approx(3.3)
+    assert modes(3.31, 100, 0)[-1] == "edge"  # a spot 2.51 m out
+    assert logic.spot_m == pytest.approx(2.51)
+    # 2.49 m: a new spot would be refused; the one offered is kept
+    assert set(modes(3.29, 100, 100)) == {"edge"}
+    assert logic.spot_m == pytest.approx(2.49)
+    assert 2.49 < P.min_spot_gap_m < 2.49 + SPOT_SLACK_M
+    assert modes(2.9, 100, 200)[-1] == "relay"  # 2.1 m: past the slack
+    assert modes(3.29, 100, 300)[-1] == "relay"  # and 2.49 m is no new spot
+    assert modes(3.31, 100, 400)[-1] == "edge"
+
+
 def test_no_empty_sector_points_to_the_neighbour_with_the_lowest_reverse_count():
     # A dead end: walls all round within the threshold, two neighbours, B nearer the edge.
     logic = BeaconLogic(9, P, cruise_m=1.0)
