@@ -9,7 +9,9 @@ tick-driven; the flight half (agent/flight.py and friends) flies whatever it dec
   2. keeps its range readings over a window, so that an explorer crossing a ray does not
      look like a wall;
   3. every hop period: labels its surroundings and picks an expansion direction
-     (agent/sectors.py), which makes it an edge beacon or not; updates its hop counts;
+     (agent/sectors.py; with none new, it keeps the spot it offered while that stays
+     nearly acceptable, so noise does not make it an edge by turns), which makes it an
+     edge beacon or not; updates its hop counts;
      a neighbour that fell silent without a leaving notice (killed, frozen, broken) left
      a hole, and the hole comes first: its place, `refill_offset_m` beyond it (short of
      it near a wall; the lost robot still hangs there), is the spot offered until a
@@ -40,7 +42,7 @@ packets it heard. Frames: body x forward, y left, z up; bearings clockwise from 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -461,7 +463,7 @@ class BeaconLogic:
             return found, spot(found.direction_rad)
         return self._gap_expansion(ranges, labels, beacons_xy)
 
-    def _kept_expansion(self, labels: np.ndarray, accept) -> sectors.Expansion | None:
+    def _kept_expansion(self, labels: np.ndarray, accept: Callable[[float, float], bool]) -> sectors.Expansion | None:
         """With no new spot to offer: the sector spot offered last period, if acceptable within `SPOT_SLACK_M`.
 
         A new spot is accepted at `min_spot_gap_m` from this beacon and the others; the one
