@@ -72,7 +72,9 @@ SEEN_RECENTLY_S = 0.5  # an explorer remembers a beacon's range this long throug
 # IR channel shows each only every ceil(m / 13) cycles; an explorer moves < 0.2 m in 0.2 s,
 # well within ROBOT_MATCH_M of where it was seen.
 MASK_MEMORY_TICKS = 10
-SPOT_SLACK_M = 0.3  # a spot offered is kept while it is this much short of the gaps a new one needs (`_kept_expansion`)
+# A spot offered is kept while it is at most this much short of the distances a new one needs
+# (`_kept_expansion`), and never nearer a beacon than `spot_taken_m`, where explorers refuse it.
+SPOT_SLACK_M = 0.3
 SEEN_THROUGH_MARGIN_M = 0.5  # a beacon seen this near a doorway's jambs may be seen through it (their estimate's error)
 
 
@@ -455,6 +457,8 @@ class BeaconLogic:
             x, y = sectors.polar_to_xy(s, direction)
             return all(math.hypot(x - bx, y - by) >= gap_m for bx, by in beacons_xy)
 
+        # (_kept_expansion reads the last period's expansion, refilling and through_gap: before
+        # they are set again, below and in _expansion)
         found = sectors.choose_expansion(
             labels, p.min_empty_sector_rad, p.open_sector_rad, p.cardinal_clear_rad, accept, deep_labels=deep
         ) or self._kept_expansion(labels, accept)
@@ -467,19 +471,25 @@ class BeaconLogic:
         """With no new spot to offer: the sector spot offered last period, if acceptable within `SPOT_SLACK_M`.
 
         A new spot is accepted at `min_spot_gap_m` from this beacon and the others; the one
-        offered is kept at that less the slack. Without it, a spot whose wall lies right at
-        the threshold (a lobby beacon's wall 3.30-3.33 m away: a spot 2.50-2.53 m out,
-        generated floor 7) is offered and withdrawn as the readings' noise goes; the beacon
-        is an edge one second and not the next, and the gradient of every beacon downhill of
-        it swings to and fro: explorers flying a leg turned round each time theirs changed.
-        Ours, beyond the paper.
+        offered is kept at that less the slack (but never nearer a beacon than `spot_taken_m`).
+        Without it, a spot whose wall lies right at the threshold (a lobby beacon's wall
+        3.30-3.33 m away: a spot 2.50-2.53 m out, generated floor 7) is offered and withdrawn
+        as the readings' noise goes; the beacon is an edge one hop period and not the next,
+        and the gradient of every beacon downhill of it swings to and fro: explorers flying a
+        leg turned round each time theirs changed. Only the distances are relaxed, and the
+        sector's width and depth are not asked again: the spot's own direction must still be
+        empty. A refill's spot and a door's are not kept. Ours, beyond the paper.
         """
         e = self.expansion
         if e is None or self.refilling or self.through_gap:
             return None
         if labels[int(round(e.direction_rad / sectors.CELL_RAD)) % sectors.CELLS] != sectors.EMPTY:
-            return None  # closed (an explorer found it taken), beside a beacon now, or a wall came
-        return e if accept(e.direction_rad, SPOT_SLACK_M) else None
+            # closed (an explorer found it taken), a neighbour redeployed that way, a beacon
+            # beside it now, or a reading under empty_threshold_m that way
+            return None
+        p = self.params
+        slack_m = min(SPOT_SLACK_M, max(p.min_spot_gap_m - p.spot_taken_m, 0.0))
+        return e if accept(e.direction_rad, slack_m) else None
 
     def _gap_expansion(
         self, ranges: np.ndarray, labels: np.ndarray, beacons_xy: list[tuple[float, float]]

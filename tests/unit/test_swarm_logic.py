@@ -82,11 +82,11 @@ def test_edge_beacon_guides_to_the_empty_sector_at_the_spacing():
     assert out.hop.flags & FLAG_EDGE
 
 
-def test_a_spot_at_the_threshold_is_kept_through_the_readings_noise_not_past_it():
+def test_a_spot_at_the_threshold_is_kept_within_the_slack_not_past_it():
     """Generated floor 7's lobby beacon had a wall 3.30-3.33 m ahead: a spot 2.50-2.53 m out,
-    against min_spot_gap_m = 2.5. Offered and withdrawn with the noise, it swung the gradient
-    of every beacon downhill of it. Offered once, it is kept while within SPOT_SLACK_M of the
-    threshold, and withdrawn when it falls further (here, a wall 2.9 m ahead: a 2.1 m spot)."""
+    against min_spot_gap_m = 2.5. Offered and withdrawn as the readings' noise went, it swung
+    the gradient of every beacon downhill of it. Offered once, a spot is kept while within
+    SPOT_SLACK_M of the threshold, and given up when it falls further, or is reported taken."""
     from swarmbed.agent.swarm import SPOT_SLACK_M
 
     logic = BeaconLogic(9, P)
@@ -105,16 +105,18 @@ def test_a_spot_at_the_threshold_is_kept_through_the_readings_noise_not_past_it(
                 out.append(o.mode)
         return out
 
-    assert P.min_spot_gap_m + P.wall_margin_m == pytest.approx(3.3)
+    assert P.min_spot_gap_m + P.wall_margin_m == pytest.approx(3.3) and SPOT_SLACK_M == pytest.approx(0.3)
     assert modes(3.31, 100, 0)[-1] == "edge"  # a spot 2.51 m out
     assert logic.spot_m == pytest.approx(2.51)
-    # 2.49 m: a new spot would be refused; the one offered is kept
-    assert set(modes(3.29, 100, 100)) == {"edge"}
+    assert set(modes(3.29, 100, 100)) == {"edge"}  # 2.49 m: no new spot, but the one offered is kept
     assert logic.spot_m == pytest.approx(2.49)
-    assert 2.49 < P.min_spot_gap_m < 2.49 + SPOT_SLACK_M
-    assert modes(2.9, 100, 200)[-1] == "relay"  # 2.1 m: past the slack
-    assert modes(3.29, 100, 300)[-1] == "relay"  # and 2.49 m is no new spot
-    assert modes(3.31, 100, 400)[-1] == "edge"
+    assert modes(3.01, 100, 200)[-1] == "edge"  # 2.21 m: still within the slack
+    assert modes(2.99, 100, 300)[-1] == "relay"  # 2.19 m: past it
+    assert modes(3.29, 100, 400)[-1] == "relay"  # and 2.49 m is no new spot
+    assert modes(3.31, 100, 500)[-1] == "edge"
+    assert modes(3.29, 100, 600)[-1] == "edge"
+    logic.note_spot_taken(0.0, 700 * TICK_S)  # an explorer found it taken: the kept spot goes too
+    assert set(modes(3.29, 30, 700)) == {"relay"}
 
 
 def test_no_empty_sector_points_to_the_neighbour_with_the_lowest_reverse_count():
