@@ -168,6 +168,11 @@ class Expansion:
     cardinal: bool  # confined to a cardinal direction (large open area)
 
 
+def label_at(labels: np.ndarray, direction_rad: float) -> int:
+    """The label of the cell that `direction_rad` (clockwise from the nose) falls in."""
+    return int(labels[int(round(direction_rad / CELL_RAD)) % CELLS])
+
+
 def candidate_directions(sector: Sector, open_sector_rad: float, cardinal_clear_rad: float) -> list[tuple[float, bool]]:
     """Directions to try in one sector, best first: (direction_rad, is_cardinal).
 

@@ -483,7 +483,7 @@ class BeaconLogic:
         e = self.expansion
         if e is None or self.refilling or self.through_gap:
             return None
-        if labels[int(round(e.direction_rad / sectors.CELL_RAD)) % sectors.CELLS] != sectors.EMPTY:
+        if sectors.label_at(labels, e.direction_rad) != sectors.EMPTY:
             # closed (an explorer found it taken), a neighbour redeployed that way, a beacon
             # beside it now, or a reading under empty_threshold_m that way
             return None
@@ -521,7 +521,7 @@ class BeaconLogic:
         for gap in sectors.gaps(ranges, p.gap_jump_m, p.gap_max_rays, known, self.range_cap_m):
             if gap.near_m > p.beacon_spacing_m or gap.far_m < gap.near_m + p.gap_jump_m:
                 continue
-            if labels[int(round(gap.direction_rad / sectors.CELL_RAD)) % sectors.CELLS] == sectors.EXPLORED:
+            if sectors.label_at(labels, gap.direction_rad) == sectors.EXPLORED:
                 continue
             (mx, my), (nx, ny) = gap.middle_xy_m, gap.normal_xy
             # Beacons this side of the door's wall do not see behind it: only those beyond count.
