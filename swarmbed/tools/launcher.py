@@ -961,6 +961,11 @@ def _run(args, view_url: str | None = None) -> int:
 def _one_line(summary: dict) -> str:
     rt = summary.get("realtime_factor")
     rt_text = f"{rt:.2f}x real time" if isinstance(rt, int | float) else "n/a"
+    timing = summary.get("timing") or {}
+    if summary.get("clock") == "realtime" and timing.get("ticks_on_time_frac") is not None:
+        rt_text += f", {timing['ticks_on_time_frac']:.0%} of ticks on time"
+        if timing.get("lag_dropped_s"):
+            rt_text += f" (fell {timing['lag_dropped_s']:.1f} s behind the clock)"
     failed = summary.get("controller_failed") or []
     failed_text = f"controller failed: robots {', '.join(map(str, failed))}, " if failed else ""
     return (

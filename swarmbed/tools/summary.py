@@ -353,6 +353,8 @@ def write_summary(
     summary["timing"] = {
         "world_cpu_s": world.get("cpu_s"),
         "ticks_on_time_frac": world.get("ticks_on_time_frac"),
+        "on_time_by_s": world.get("on_time_by_s", []),
+        "lag_dropped_s": world.get("lag_dropped_s", 0.0),
         "latency_ms": world.get("latency_ms"),
         "radio_gate_cpu_s": radio.get("gate_cpu_s"),
     }

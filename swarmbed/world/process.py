@@ -20,7 +20,9 @@ One tick, lockstep (docs/architecture.md, Time):
 
 Realtime: the same, paced by the wall clock at 50 Hz; a tick never waits. Commands
 that arrive after their tick closed are counted as late and still applied (the newest
-command of each robot is the one that flies), latency sense→cmd is measured.
+command of each robot is the one that flies; one older than it is refused as stale),
+latency sense→cmd is measured. A world more than MAX_LAG_S behind the clock drops the
+debt rather than run ticks back to back that no robot could answer in time.
 
 Either way, a robot whose newest command is stale (hung, frozen, late) flies what its
 firmware would (`failsafe`): it holds after 0.5 s and lands after 1 s of simulated time.
@@ -57,6 +59,11 @@ log = logging.getLogger("swarmbed.world")
 START_TIMEOUT_S = 120.0  # every robot and the radio must be up by then
 RADIO_TIMEOUT_S = 30.0
 RESTART_TIMEOUT_S = 60.0  # lockstep: how long a scheduled restart's new process may take to come up
+# realtime: how far the world may fall behind the wall clock and still catch up. Past it (a
+# stalled machine, a flood's backlog) it drops the debt and paces on from now: ticks run back
+# to back to catch up close before any robot could answer them, so a 3 s stall cost 3 s of
+# ticks nobody answered on time after it. The time dropped is counted (`lag_dropped_s`).
+MAX_LAG_S = 0.1
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -127,6 +134,8 @@ class WorldServer:
         self.stop = shutdown.Stop()  # set by SIGTERM/SIGINT in run(): no lock in the handler
         self.events_published = 0
         self.ticks_on_time = 0
+        self.on_time = bytearray()  # realtime: 1 for a tick every robot answered in time
+        self.lag_dropped_s = 0.0
         # the world's share of the schedule: sensors and batteries, and the tick of every
         # scheduled kill and restart (see swarmbed.core.faults: that keeps lockstep reproducible)
         self.plan = faults.schedule(scenario, faults.WORLD_KINDS + ("kill", "restart"))
@@ -167,6 +176,12 @@ class WorldServer:
                 return
             if cmd.tick == ib.tick and k in ib.cmds:
                 ib.refuse(k, "cmd_repeated")  # one answer per tick: the first counts
+                return
+            last = ib.latest.get(k)
+            if last is not None and cmd.tick <= last.tick:
+                # late, and no newer than what flies: taking it would fly an older command (a
+                # replayed or reordered one) in place of the robot's newest
+                ib.refuse(k, "cmd_stale")
                 return
             if not 0 <= cmd.n_tx <= self.max_tx_per_tick:
                 ib.refuse(k, "n_tx_clamped")
@@ -308,6 +323,7 @@ class WorldServer:
             self._handle_lost()
             on_time = self.in_barrier <= self.inbox.cmds.keys()
             self.ticks_on_time += on_time
+            self.on_time.append(on_time)
             return dict(self.inbox.latest)
 
     def radio_barrier(self, tick: int, cmds: dict[int, wire.Cmd]) -> None:
@@ -491,7 +507,11 @@ class WorldServer:
                 cmds = self.collect_lockstep()
             else:
                 next_deadline += TICK_S
-                delay = next_deadline - time.perf_counter()
+                now = time.perf_counter()
+                if next_deadline < now - MAX_LAG_S:
+                    self.lag_dropped_s += now + TICK_S - next_deadline
+                    next_deadline = now + TICK_S
+                delay = next_deadline - now
                 if delay > 0:
                     self.stop.wait(delay)
                 cmds = self.collect_realtime()
@@ -543,6 +563,8 @@ class WorldServer:
             "ticks_on_time_frac": (self.ticks_on_time / self.world.tick)
             if not self.lockstep and self.world.tick
             else 1.0,
+            "on_time_by_s": self._on_time_by_s(),
+            "lag_dropped_s": round(self.lag_dropped_s, 3),
             "latency_ms": {"p50": float(np.percentile(lat, 50) * 1e3), "p99": float(np.percentile(lat, 99) * 1e3)},
             "refused_by_robot": {str(k): dict(sorted(d.items())) for k, d in sorted(self.inbox.refused.items())},
             "counters": {
@@ -555,6 +577,12 @@ class WorldServer:
             },
             "energy": {str(k): v for k, v in self.world.energy_report().items()},
         }
+
+    def _on_time_by_s(self) -> list[float]:
+        """Realtime: the share of each simulated second's ticks every robot answered in time."""
+        per_s = round(1 / TICK_S)
+        t = np.frombuffer(bytes(self.on_time), dtype=np.uint8)
+        return [round(float(t[i : i + per_s].mean()), 3) for i in range(0, len(t), per_s)]
 
     def close(self) -> None:
         for s in self._subs:

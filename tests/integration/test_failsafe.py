@@ -1,5 +1,5 @@
 """A robot whose computer stops answering mid-flight fails safe: it holds, then lands,
-in lockstep and on the wall clock.
+in lockstep and on the wall clock; a realtime world that stalls paces on.
 
 The explorer of a small run is frozen (SIGSTOP) while it flies; the world declares it
 hung and flies it as its firmware would: level out and hover after 0.5 s without a
@@ -7,16 +7,22 @@ command, sink to the floor after 1 s. It lands; it does not crash or fly off.
 """
 
 import json
+import signal
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
 
-from swarmbed.core import wire
+from swarmbed.core import bus, wire
+from swarmbed.core.scenario import load
+from swarmbed.tools import launcher
 from swarmbed.tools.mcap_read import read_run
 
 ROOT = Path(__file__).resolve().parents[2]
+STALL_S = 1.5
 
 SCENARIO = """
 name = "failsafe"
@@ -103,3 +109,48 @@ def test_on_the_wall_clock_a_frozen_robot_fails_safe_while_the_world_keeps_time(
     assert wire.RobotState.LANDED in set(track.state[track.tick * 0.02 > landing].tolist())
     assert not (track.state == wire.RobotState.CRASHED).any()
     assert not [e for e in log.events if e.kind == "failsafe" and e.robots == [0]]  # the base answered throughout
+
+
+@pytest.mark.timeout(200)
+def test_a_stalled_realtime_world_paces_on_rather_than_sprint_to_catch_up(tmp_path):
+    """The world process itself stops for 1.5 s (SIGSTOP) in a realtime run. Running the ticks
+    it owes back to back would close each before a robot could answer it; it drops the debt
+    instead, says how much (`lag_dropped_s`), and its ticks are on time again after the stall."""
+    sc = launcher.resolve(load("minimal"), clock="realtime", duration_s=8.0)
+    lr = launcher.LocalRun(sc, tmp_path / "run", progress=False)
+    result: dict = {}
+    runner = threading.Thread(target=lambda: result.update(lr.execute()), daemon=True)
+    runner.start()
+    ticks: list[int] = []
+    sub = None
+    try:
+        deadline = time.monotonic() + 120
+        while "world" not in lr.children or lr.children["world"].popen is None or lr.session is None:
+            assert time.monotonic() < deadline and runner.is_alive(), "the run did not start"
+            time.sleep(0.05)  # the launcher's thread builds its children: nothing to wait on from here
+        sub = bus.subscribe(
+            lr.session, wire.Keys(lr.rd.run).clock, lambda _k, p: ticks.append(wire.decode(p, wire.Clock).tick)
+        )
+        while not ticks or ticks[-1] < 150:
+            assert time.monotonic() < deadline and runner.is_alive(), "the run never reached 3 s"
+            time.sleep(0.02)
+        world = lr.children["world"].popen
+        world.send_signal(signal.SIGSTOP)
+        time.sleep(STALL_S)
+        world.send_signal(signal.SIGCONT)
+        runner.join(120)
+    finally:
+        if sub is not None:
+            sub.undeclare()
+        if runner.is_alive():
+            lr.stopping.set()
+            runner.join(60)
+    s = result
+    assert s["failure"] is None and s["ticks"] == sc.ticks, s["failure"]
+    timing = s["timing"]
+    assert STALL_S * 0.8 <= timing["lag_dropped_s"], timing
+    # not paid back by a sprint: the world's ticks took the run's duration and the stall
+    assert s["realtime_factor"] <= sc.duration_s / (sc.duration_s + STALL_S * 0.8), s["realtime_factor"]
+    by_s = timing["on_time_by_s"]
+    before, after = sum(by_s[1:3]) / 2, sum(by_s[-3:]) / 3
+    assert after >= 0.5 * before, (before, after, by_s)

@@ -5,7 +5,7 @@ too: a compromised robot process) that does on its own keys everything the ACL l
 floods them, sends garbage, messages of the wrong schema, a tick of 10**12, a forged
 sequence number, a Cmd claiming a million packets or a tick to come, telemetry of 0.93 MB.
 The run must finish, the other robot (the base, 0) must keep its ticks (lockstep: never
-hung, the run within BOUND_S; realtime: ON_TIME_MIN of the ticks on time), nothing may be
+hung, the run within BOUND_S; realtime: back on time after the attack), nothing may be
 lost from the servers' record in the log, and what robot 1 sent that was refused or not
 logged must be counted, under robot 1 and a reason. It also checks that the run holds no
 other process's password anywhere a robot process of the same user could read it.
@@ -22,23 +22,27 @@ import psutil
 import pytest
 
 from swarmbed.core import bus, credentials, wire
-from swarmbed.core.scenario import load
+from swarmbed.core.scenario import TICK_S, load
 from swarmbed.tools import launcher
 
 HOSTILE, OTHER = 1, 0
-DURATION_S = {"lockstep": 4.0, "realtime": 10.0}
+DURATION_S = {"lockstep": 4.0, "realtime": 13.0}
 # lockstep: the one lie about n_tx costs the radio's PACKETS_TIMEOUT_S (10 s) once, then
 # 20 ms a tick at most; a 4 s run of the minimal scenario takes 2-8 s here under load
 BOUND_S = 90.0
 # realtime: a flood on radio/tx/K still reaches the radio and the recorder (Zenoh's downsampling
-# would drop a robot's packets sent back to back in one tick), and on this loaded 2-core machine
-# their Python callbacks take the CPU from the tick loop while it lasts: 0.36-0.47 of the ticks
-# of a 4 s run were on time under attack against 0.72-0.74 without (load 11-27), and 0.19 in one
-# CI run (latency p50 2.3 s: the flood's backlog). What must hold is that the run recovers once
-# the flood is drained, so the realtime run lasts 10 s, most of it after the attack: a world
-# that never caught up again stays near the 0.19 of a run that is all attack. The issue's
-# 100,000 puts took 0.96 down to 0.18 before the limits.
-ON_TIME_MIN = 0.35
+# would drop a robot's packets sent back to back in one tick), and their Python callbacks take
+# the CPU from the tick loop while it lasts: how long depends on the machine's load, not on
+# swarmbed (a whole-run share of 0.35 on time passed here at 0.72-0.96 and failed in one CI run
+# at 0.30, where 4 busy processes gave 0.28-0.29 side by side). What must hold is that the run
+# recovers once the flood is drained, judged against the same run before the attack: the
+# attack starts at ATTACK_S, the share of ticks on time in the seconds before it is the
+# baseline (the first one, start-up, left out), and the last RECOVERED_S must reach
+# RECOVERED_MIN of it. A world that sprints to pay back its lag, or never catches up, stays
+# near 0 to the end.
+ATTACK_S = {"lockstep": 0.1, "realtime": 3.0}
+RECOVERED_S = 3
+RECOVERED_MIN = 0.5
 KINDS_TRIED = (
     "garbage",
     "wrong_kind",
@@ -164,7 +168,7 @@ def test_a_hostile_robot_cannot_stall_flood_or_corrupt_a_run(tmp_path, clock):
             assert time.monotonic() < deadline and runner.is_alive(), "the run did not start"
             time.sleep(0.05)  # the launcher's thread builds its children: nothing to wait on from here
         hostile = Hostile(lr.endpoint, lr.rd.run, lr.creds[f"robot-{HOSTILE}"])
-        hostile.wait_tick(5)
+        hostile.wait_tick(round(ATTACK_S[clock] / TICK_S))
         leaks = no_password_readable(out, lr.creds, [c.popen.pid for c in lr.children.values() if c.popen])
         hostile.attack()
         runner.join(BOUND_S)
@@ -179,6 +183,7 @@ def test_a_hostile_robot_cannot_stall_flood_or_corrupt_a_run(tmp_path, clock):
     print(
         f"\n{clock}: {sum(hostile.sent.values())} hostile messages ({len(hostile.sent)} kinds: "
         f"{hostile.sent}); run {wall_s:.1f} s, on time {s['timing']['ticks_on_time_frac']}, "
+        f"by s {s['timing']['on_time_by_s']}, dropped {s['timing']['lag_dropped_s']} s, "
         f"log {s['log']}, robot {HOSTILE} limited {s['robots_limited'].get(str(HOSTILE))}"
     )
     assert set(hostile.sent) == set(KINDS_TRIED)
@@ -191,7 +196,10 @@ def test_a_hostile_robot_cannot_stall_flood_or_corrupt_a_run(tmp_path, clock):
     # the other robot kept its ticks
     assert OTHER not in s["robots_hung"] and OTHER not in s["robots_lost"]
     if clock == "realtime":
-        assert s["timing"]["ticks_on_time_frac"] >= ON_TIME_MIN, s["timing"]
+        by_s = s["timing"]["on_time_by_s"]
+        baseline = sum(by_s[1 : round(ATTACK_S[clock])]) / (round(ATTACK_S[clock]) - 1)
+        recovered = sum(by_s[-RECOVERED_S:]) / RECOVERED_S
+        assert recovered >= RECOVERED_MIN * baseline, (baseline, recovered, s["timing"])
     # nothing lost from the servers' record; what robot 1 sent and was refused is counted under it
     assert s["log"]["complete"], s["log"]
     assert s["counters"]["recorder"]["gaps_total"] < 10_000
