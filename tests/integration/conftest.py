@@ -6,6 +6,8 @@
 - `start_router(...)`           more routers of the same run (a mesh): returns the endpoint
 - `open_as(user, endpoint)`     a client session with that user's secret, closed at teardown
 - `Inbox`                       a thread-safe sample collector with waits (no bare sleeps)
+- `live_run(lr, child)`         a `LocalRun` executing on a thread, entered once `child` is up:
+                                (its summary, filled when it ends; the thread)
 
 Everything started here is stopped at teardown, and the teardown fails if a router
 did not exit cleanly on SIGTERM or a process survives.
@@ -13,6 +15,7 @@ did not exit cleanly on SIGTERM or a process survives.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import selectors
@@ -23,7 +26,7 @@ import sys
 import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import psutil
@@ -35,6 +38,28 @@ from swarmbed.core.scenario import load
 ROOT = Path(__file__).resolve().parents[2]
 READY_TIMEOUT_S = 30.0  # two shared cores and other engineers' tests: generous, but bounded
 STOP_TIMEOUT_S = 10.0
+
+
+@contextlib.contextmanager
+def live_run(lr, child: str = "router") -> Iterator[tuple[dict, threading.Thread]]:
+    """`lr.execute()` on a thread, entered once its `child` process and the launcher's session are up.
+
+    Yields (the summary, filled in when the run ends; the thread, to join). A run still going
+    when the block ends is stopped as Ctrl-C stops it.
+    """
+    result: dict = {}
+    runner = threading.Thread(target=lambda: result.update(lr.execute()), daemon=True)
+    runner.start()
+    try:
+        deadline = time.monotonic() + 120
+        while child not in lr.children or lr.children[child].popen is None or lr.session is None:
+            assert time.monotonic() < deadline and runner.is_alive(), "the run did not start"
+            time.sleep(0.05)  # the launcher's thread builds its children: nothing to wait on from here
+        yield result, runner
+    finally:
+        if runner.is_alive():
+            lr.stopping.set()
+            runner.join(60)
 
 
 def free_port() -> int:

@@ -10,11 +10,11 @@ import json
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
+from conftest import live_run
 
 from swarmbed.core import bus, wire
 from swarmbed.core.scenario import load
@@ -118,34 +118,23 @@ def test_a_stalled_realtime_world_paces_on_rather_than_sprint_to_catch_up(tmp_pa
     instead, says how much (`lag_dropped_s`), and its ticks are on time again after the stall."""
     sc = launcher.resolve(load("minimal"), clock="realtime", duration_s=8.0)
     lr = launcher.LocalRun(sc, tmp_path / "run", progress=False)
-    result: dict = {}
-    runner = threading.Thread(target=lambda: result.update(lr.execute()), daemon=True)
-    runner.start()
     ticks: list[int] = []
-    sub = None
-    try:
-        deadline = time.monotonic() + 120
-        while "world" not in lr.children or lr.children["world"].popen is None or lr.session is None:
-            assert time.monotonic() < deadline and runner.is_alive(), "the run did not start"
-            time.sleep(0.05)  # the launcher's thread builds its children: nothing to wait on from here
+    with live_run(lr, "world") as (s, runner):
         sub = bus.subscribe(
             lr.session, wire.Keys(lr.rd.run).clock, lambda _k, p: ticks.append(wire.decode(p, wire.Clock).tick)
         )
-        while not ticks or ticks[-1] < 150:
-            assert time.monotonic() < deadline and runner.is_alive(), "the run never reached 3 s"
-            time.sleep(0.02)
-        world = lr.children["world"].popen
-        world.send_signal(signal.SIGSTOP)
-        time.sleep(STALL_S)
-        world.send_signal(signal.SIGCONT)
-        runner.join(120)
-    finally:
-        if sub is not None:
+        try:
+            deadline = time.monotonic() + 120
+            while not ticks or ticks[-1] < 150:
+                assert time.monotonic() < deadline and runner.is_alive(), "the run never reached 3 s"
+                time.sleep(0.02)
+            world = lr.children["world"].popen
+            world.send_signal(signal.SIGSTOP)
+            time.sleep(STALL_S)
+            world.send_signal(signal.SIGCONT)
+            runner.join(120)
+        finally:
             sub.undeclare()
-        if runner.is_alive():
-            lr.stopping.set()
-            runner.join(60)
-    s = result
     assert s["failure"] is None and s["ticks"] == sc.ticks, s["failure"]
     timing = s["timing"]
     assert STALL_S * 0.8 <= timing["lag_dropped_s"], timing

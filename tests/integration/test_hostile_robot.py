@@ -20,6 +20,7 @@ from pathlib import Path
 
 import psutil
 import pytest
+from conftest import live_run
 
 from swarmbed.core import bus, credentials, wire
 from swarmbed.core.scenario import TICK_S, load
@@ -157,29 +158,17 @@ def test_a_hostile_robot_cannot_stall_flood_or_corrupt_a_run(tmp_path, clock):
     sc = launcher.resolve(load("minimal"), clock=clock, duration_s=DURATION_S[clock])
     out = tmp_path / "run"
     lr = launcher.LocalRun(sc, out, progress=False)
-    result: dict = {}
     t0 = time.monotonic()
-    runner = threading.Thread(target=lambda: result.update(lr.execute()), daemon=True)
-    runner.start()
-    hostile = None
-    try:
-        deadline = time.monotonic() + 120
-        while "router" not in lr.children or lr.children["router"].popen is None or lr.session is None:
-            assert time.monotonic() < deadline and runner.is_alive(), "the run did not start"
-            time.sleep(0.05)  # the launcher's thread builds its children: nothing to wait on from here
+    with live_run(lr) as (s, runner):
         hostile = Hostile(lr.endpoint, lr.rd.run, lr.creds[f"robot-{HOSTILE}"])
-        hostile.wait_tick(round(ATTACK_S[clock] / TICK_S))
-        leaks = no_password_readable(out, lr.creds, [c.popen.pid for c in lr.children.values() if c.popen])
-        hostile.attack()
-        runner.join(BOUND_S)
-        wall_s = time.monotonic() - t0
-    finally:
-        if hostile is not None:
+        try:
+            hostile.wait_tick(round(ATTACK_S[clock] / TICK_S))
+            leaks = no_password_readable(out, lr.creds, [c.popen.pid for c in lr.children.values() if c.popen])
+            hostile.attack()
+            runner.join(BOUND_S)
+            wall_s = time.monotonic() - t0
+        finally:
             hostile.close()
-        if runner.is_alive():
-            lr.stopping.set()
-            runner.join(60)
-    s = result
     print(
         f"\n{clock}: {sum(hostile.sent.values())} hostile messages ({len(hostile.sent)} kinds: "
         f"{hostile.sent}); run {wall_s:.1f} s, on time {s['timing']['ticks_on_time_frac']}, "
