@@ -21,6 +21,11 @@ def _docker_ok() -> bool:
 
 def pytest_collection_modifyitems(config, items):
     here = [i for i in items if "tests/docker/" in str(i.fspath)]
+    # These run first in the session. The session's image build is then the first, from an
+    # empty cache in CI, and test_image_builds_from_nothing checks that one; tests/browser,
+    # first in name order, built it cold through `swarmbed run --backend docker`, and the
+    # check had to pay for a second build from nothing (187 s of a CI run).
+    items[:] = here + [i for i in items if "tests/docker/" not in str(i.fspath)]
     for item in here:
         item.add_marker(pytest.mark.docker)
         # the first test to ask for the image may pay for a cold build (3-4 min here)
