@@ -133,7 +133,6 @@ class WorldServer:
         self.rejoined: dict[int, int] = {}
         self.stop = shutdown.Stop()  # set by SIGTERM/SIGINT in run(): no lock in the handler
         self.events_published = 0
-        self.ticks_on_time = 0
         self.on_time = bytearray()  # realtime: 1 for a tick every robot answered in time
         self.lag_dropped_s = 0.0
         # the world's share of the schedule: sensors and batteries, and the tick of every
@@ -322,7 +321,6 @@ class WorldServer:
         with self.inbox.cond:
             self._handle_lost()
             on_time = self.in_barrier <= self.inbox.cmds.keys()
-            self.ticks_on_time += on_time
             self.on_time.append(on_time)
             return dict(self.inbox.latest)
 
@@ -560,7 +558,7 @@ class WorldServer:
             "robots_lost": sorted(self.lost_ever),
             "robots_out_at_end": sorted(self.removed | set(self.returning)),
             "rejoined": {str(k): v for k, v in sorted(self.rejoined.items())},
-            "ticks_on_time_frac": (self.ticks_on_time / self.world.tick)
+            "ticks_on_time_frac": (sum(self.on_time) / self.world.tick)
             if not self.lockstep and self.world.tick
             else 1.0,
             "on_time_by_s": self._on_time_by_s(),
