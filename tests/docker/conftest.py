@@ -24,7 +24,8 @@ def pytest_collection_modifyitems(config, items):
     # These run first in the session. The session's image build is then the first, from an
     # empty cache in CI, and test_image_builds_from_nothing checks that one; tests/browser,
     # first in name order, built it cold through `swarmbed run --backend docker`, and the
-    # check had to pay for a second build from nothing (187 s of a CI run).
+    # check had to pay for a second build from nothing (187 s of a suite run here that began
+    # with an empty cache, as CI's does).
     items[:] = here + [i for i in items if "tests/docker/" not in str(i.fspath)]
     for item in here:
         item.add_marker(pytest.mark.docker)

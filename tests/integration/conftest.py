@@ -8,6 +8,7 @@
 - `Inbox`                       a thread-safe sample collector with waits (no bare sleeps)
 - `live_run(lr, child)`         a `LocalRun` executing on a thread, entered once `child` is up:
                                 (its summary, filled when it ends; the thread)
+- `on_time_share(by_s, secs)`   a realtime run's share of ticks on time over some of its seconds
 
 Everything started here is stopped at teardown, and the teardown fails if a router
 did not exit cleanly on SIGTERM or a process survives.
@@ -60,6 +61,13 @@ def live_run(lr, child: str = "router") -> Iterator[tuple[dict, threading.Thread
         if runner.is_alive():
             lr.stopping.set()
             runner.join(60)
+
+
+def on_time_share(by_s: list[float], seconds: slice) -> float:
+    """The mean of `timing.on_time_by_s` over `seconds` (a slice of the run's simulated seconds)."""
+    part = by_s[seconds]
+    assert part, f"no second {seconds} in a run of {len(by_s)} s"
+    return sum(part) / len(part)
 
 
 def free_port() -> int:

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import live_run
+from conftest import live_run, on_time_share
 
 from swarmbed.core import bus, wire
 from swarmbed.core.scenario import load
@@ -141,5 +141,5 @@ def test_a_stalled_realtime_world_paces_on_rather_than_sprint_to_catch_up(tmp_pa
     # not paid back by a sprint: the world's ticks took the run's duration and the stall
     assert s["realtime_factor"] <= sc.duration_s / (sc.duration_s + STALL_S * 0.8), s["realtime_factor"]
     by_s = timing["on_time_by_s"]
-    before, after = sum(by_s[1:3]) / 2, sum(by_s[-3:]) / 3
+    before, after = on_time_share(by_s, slice(1, 3)), on_time_share(by_s, slice(-3, None))
     assert after >= 0.5 * before, (before, after, by_s)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import psutil
 import pytest
-from conftest import live_run
+from conftest import live_run, on_time_share
 
 from swarmbed.core import bus, credentials, wire
 from swarmbed.core.scenario import TICK_S, load
@@ -186,8 +186,8 @@ def test_a_hostile_robot_cannot_stall_flood_or_corrupt_a_run(tmp_path, clock):
     assert OTHER not in s["robots_hung"] and OTHER not in s["robots_lost"]
     if clock == "realtime":
         by_s = s["timing"]["on_time_by_s"]
-        baseline = sum(by_s[1 : round(ATTACK_S[clock])]) / (round(ATTACK_S[clock]) - 1)
-        recovered = sum(by_s[-RECOVERED_S:]) / RECOVERED_S
+        baseline = on_time_share(by_s, slice(1, round(ATTACK_S[clock])))
+        recovered = on_time_share(by_s, slice(-RECOVERED_S, None))
         assert recovered >= RECOVERED_MIN * baseline, (baseline, recovered, s["timing"])
     # nothing lost from the servers' record; what robot 1 sent and was refused is counted under it
     assert s["log"]["complete"], s["log"]
