@@ -134,7 +134,12 @@ class NavigationParams:
 
 @dataclass(frozen=True)
 class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/swarm.py
-    rh_max: int = 20  # reverse hop counts past this stop propagating (the paper's RH_MAX)
+    # Reverse hop counts past this stop propagating (the paper's RH_MAX; it gives no value). A
+    # beacon this many hops from any empty space is in covered floor: a tip there redeploys
+    # towards the demand gradient. At 20, more hops than a 40-robot network has, nobody ever
+    # did while any edge was left, and generated floors ran out of explorers with rooms
+    # unseen (floor 10: 0.91 and 5 of 6 rooms at 20, 0.99 and 6 of 6 at 5).
+    rh_max: int = 5
     launch_interval_s: float = 10.0  # between consecutive explorer launches from the base
     first_launch_s: float = 1.0  # launch slot 0 leaves at this time (lets the base label its surroundings first)
     empty_threshold_m: float = 2.5  # a range reading at least this long labels its direction empty

@@ -307,6 +307,7 @@ class PureFloor:
         self.silent: set[int] = set()
         self.tick = 0
         self.redeployed: list[tuple[float, int, int]] = []  # (time, id, fwd when it left)
+        self.ever: list[np.ndarray] = []  # every place a beacon perched, redeployed or not: the floor seen
         self.next_id = 1
         self._links: dict = {}
         self._frames: dict = {}
@@ -319,6 +320,7 @@ class PureFloor:
         self.z[k] = 0.0 if base else PERCHED_Z_M
         self.logic[k] = BeaconLogic(k, self.params, is_base=base)
         self.inbox[k] = []
+        self.ever.append(self.xy[k])
         return k
 
     def kill(self, k) -> np.ndarray:
@@ -671,7 +673,12 @@ def test_a_room_behind_a_narrow_door_at_a_slant_gets_a_beacon(door_x0_m, slant):
 
 
 def generated_floor_network(seed, params=P, explorers=39):
-    """The beacons of generated floor `seed` (swarmbed scenario generate office), placed by explorers from the base."""
+    """Generated floor `seed` (swarmbed scenario generate office) seen by beacons placed by explorers from the base.
+
+    A beacon that redeploys flies on as an explorer: it is placed again (from the base, in
+    this harness), up to three placements per explorer. Coverage and rooms count every
+    place a beacon perched, as the sweep counts the floor seen.
+    """
     from swarmbed.core import scenario
     from swarmbed.tools import floorplan
 
@@ -679,8 +686,14 @@ def generated_floor_network(seed, params=P, explorers=39):
     w, h = f.size_m
     floor = PureFloor([*f.walls, *box(0, 0, w, h)], base_xy=f.base_xy_m, params=params)
     floor.run(2.0)
-    floor.deploy(explorers, report_taken=True)
-    xy = floor.beacons_xy()
+    left = explorers
+    for _placement in range(3 * explorers):
+        if not left or floor.place_next(report_taken=True) is None:
+            break
+        gone = len(floor.redeployed)
+        floor.run(2.0)
+        left += len(floor.redeployed) - gone - 1
+    xy = np.array(floor.ever)
     room = scenario.loads(f.to_toml(explorers + 1), f.name).room
     rooms = sum(any(x0 < x < x1 and y0 < y < y1 for x, y in xy) for x0, y0, x1, y1 in (r.rect for r in f.rooms))
     return coverage.coverage_fraction(room, xy, radius_m=3.0), rooms, len(f.rooms)
