@@ -16,6 +16,10 @@ per-floor tuning. What a sweep reports per floor, sampled every simulated second
 
 and over the sweep: median and worst coverage, and how often each room was visited. One
 floor per process with `--jobs` (the cores are independent: nothing is shared).
+
+A floor runs with its own seed as the scenario's (the robots' noise and the like), unless
+`run_seeds` are given: then it runs once per run seed. One run per floor cannot tell a rule
+from the swarm's chaos; several runs of one floor show how far apart its runs fall.
 """
 
 from __future__ import annotations
@@ -44,7 +48,7 @@ BODY_RADIUS_M = 0.25
 
 @dataclass
 class FloorResult:
-    seed: int
+    seed: int  # the floor's
     name: str
     free_area_m2: float
     robots: int
@@ -62,16 +66,42 @@ class FloorResult:
     wall_s: float
     curve: list[float] = field(repr=False)  # coverage seen at each second
     crash_log: list[dict] = field(default_factory=list, repr=False)  # one entry per crash event
+    run_seed: int | None = None  # the scenario's seed, when not the floor's own
+    digest: str = ""  # the world's truth digest: the same floor and seed give the same one
+
+    @property
+    def label(self) -> str:
+        """'seed 4', or 'seed 4 run 101' for a run under another scenario seed."""
+        return f"seed {self.seed}" + ("" if self.run_seed is None else f" run {self.run_seed}")
+
+    @property
+    def stem(self) -> str:
+        return run_stem(self.seed, self.run_seed)
+
+
+def run_stem(seed: int, run_seed: int | None) -> str:
+    """floor-SEED, or floor-SEED-runR: the name of a run's files in a sweep's folder."""
+    return f"floor-{seed}" + ("" if run_seed is None else f"-run{run_seed}")
 
 
 def run_floor(
-    seed: int, robots: int, duration_s: float, size_m=floorplan.DEFAULT_SIZE_M, plot_path: Path | None = None
+    seed: int,
+    robots: int,
+    duration_s: float,
+    size_m=floorplan.DEFAULT_SIZE_M,
+    plot_path: Path | None = None,
+    run_seed: int | None = None,
 ) -> FloorResult:
-    """One generated floor, stepped for `duration_s` simulated seconds; its end drawn to `plot_path` if given."""
+    """One generated floor, stepped for `duration_s` simulated seconds; its end drawn to `plot_path` if given.
+
+    The scenario's seed is the floor's, or `run_seed`: the same floor, the robots' noise drawn anew.
+    """
     from swarmbed.tools.inprocess import Lockstep
 
     floor = floorplan.generate(seed, size_m)
     sc = scenario.loads(floor.to_toml(robots, duration_s), floor.name)
+    if run_seed is not None:
+        sc = sc.replace(seed=run_seed)
     sim = Lockstep(sc)
     world = sim.world
     base = sim.ids.index(sc.base.id)
@@ -149,6 +179,8 @@ def run_floor(
         wall_s=round(time.perf_counter() - t0, 1),
         curve=[round(c, 4) for c in curve],
         crash_log=crash_log,
+        run_seed=run_seed,
+        digest=world.digest(),
     )
 
 
@@ -211,7 +243,7 @@ def plot_floor(floor, cover: CoverageMap, xy_m: np.ndarray, state: np.ndarray, m
     plt.close(fig)
 
 
-def _run_one(job: tuple[int, int, float, tuple[float, float], Path | None]) -> FloorResult:
+def _run_one(job: tuple[int, int, float, tuple[float, float], Path | None, int | None]) -> FloorResult:
     return run_floor(*job)
 
 
@@ -223,25 +255,31 @@ def sweep(
     jobs: int = 1,
     progress: bool = True,
     out: Path | None = None,
+    run_seeds=None,
 ) -> list[FloorResult]:
-    """`run_floor` on each seed, `jobs` at once, in seed order.
+    """`run_floor` on each seed (once per run seed, if given), `jobs` at once, in seed order.
 
-    With `out`, each floor is kept there the moment it ends (floor-SEED.json, and its end
-    drawn as floor-SEED.png): a sweep stopped after hours keeps every floor it finished.
+    With `out`, each run is kept there the moment it ends (floor-SEED.json, or
+    floor-SEED-runR.json, and its end drawn beside it as .png): a sweep stopped after hours
+    keeps every run it finished.
     """
-    todo = [(s, robots, duration_s, size_m, None if out is None else out / f"floor-{s}.png") for s in seeds]
+    order = [(int(s), None if r is None else int(r)) for s in seeds for r in (run_seeds or [None])]
+    todo = [
+        (s, robots, duration_s, size_m, None if out is None else out / f"{run_stem(s, r)}.png", r) for s, r in order
+    ]
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(todo), unit="floor", desc=f"{len(todo)} floors, {robots} robots, {duration_s:g} s")
+        what = f"{len(seeds)} floors" + (f" x {len(run_seeds)} runs" if run_seeds else "")
+        bar = tqdm(total=len(todo), unit="run", desc=f"{what}, {robots} robots, {duration_s:g} s")
 
     def done(res: FloorResult) -> FloorResult:
         if out is not None:
-            (out / f"floor-{res.seed}.json").write_text(json.dumps(asdict(res), indent=1))
+            (out / f"{res.stem}.json").write_text(json.dumps(asdict(res), indent=1))
         if bar:
             bar.update(1)
-            bar.set_postfix_str(f"seed {res.seed}: coverage {res.coverage:.2f}")
+            bar.set_postfix_str(f"{res.label}: coverage {res.coverage:.2f}")
         return res
 
     if jobs <= 1:
@@ -252,8 +290,7 @@ def sweep(
             results = [done(f.result()) for f in as_completed(futures)]
     if bar:
         bar.close()
-    order = [int(v) for v in seeds]
-    return sorted(results, key=lambda r: order.index(r.seed))
+    return sorted(results, key=lambda r: order.index((r.seed, r.run_seed)))
 
 
 def summarise(results: list[FloorResult]) -> dict:
@@ -261,23 +298,27 @@ def summarise(results: list[FloorResult]) -> dict:
     t90 = [r.t90_s for r in results if r.t90_s is not None]
     rooms = sum(r.rooms for r in results)
     return {
-        "floors": len(results),
+        "floors": len({r.seed for r in results}),
+        "runs": len(results),  # the counts below are of runs: one per floor unless run seeds were given
         "coverage_median": round(statistics.median(cov), 4) if cov else None,
         "coverage_worst": min(cov, default=None),
         "t90_median_s": statistics.median(t90) if t90 else None,
         "reached_90pct": len(t90),
         "rooms": rooms,
         "rooms_visited": sum(r.rooms_visited for r in results),
-        "floors_every_room_visited": sum(1 for r in results if r.rooms_visited == r.rooms),
+        "floors_every_room_visited": sum(1 for r in results if r.rooms_visited == r.rooms),  # runs, with run seeds
         "crashes": sum(sum(r.crashes.values()) for r in results),
         "landings": dict(sum((Counter(r.landings) for r in results), Counter())),
     }
 
 
 def table(results: list[FloorResult], total: dict) -> str:
+    runs = any(r.run_seed is not None for r in results)  # a column for the run seed
     lines = [
-        "| seed | coverage | 50 % / 90 % at | rooms visited | missed (door) | crashes | landings by reason |",
-        "|---|---|---|---|---|---|---|",
+        "| seed |"
+        + (" run |" if runs else "")
+        + " coverage | 50 % / 90 % at | rooms visited | missed (door) | crashes | landings by reason |",
+        "|---|" + ("---|" if runs else "") + "---|---|---|---|---|---|",
     ]
 
     def t(v):
@@ -286,16 +327,21 @@ def table(results: list[FloorResult], total: dict) -> str:
     for r in results:
         missed = ", ".join(r.rooms_missed) + (f" ({r.narrowest_missed_door_m:.2f} m)" if r.rooms_missed else "")
         lines.append(
-            f"| {r.seed} | {r.coverage:.2f} | {t(r.t50_s)} / {t(r.t90_s)} | {r.rooms_visited}/{r.rooms} | "
+            f"| {r.seed} |"
+            + (f" {'—' if r.run_seed is None else r.run_seed} |" if runs else "")
+            + f" {r.coverage:.2f} | {t(r.t50_s)} / {t(r.t90_s)} | {r.rooms_visited}/{r.rooms} | "
             f"{missed or '—'} | {sum(r.crashes.values())} | "
             f"{', '.join(f'{k} {v}' for k, v in sorted(r.landings.items())) or '—'} |"
         )
     lines.append("")
+    floors = f"{total['floors']} floor" + ("s" if total["floors"] != 1 else "")
+    of = floors if total["runs"] == total["floors"] else f"{total['runs']} runs"
     lines.append(
-        f"median coverage {total['coverage_median']}, worst {total['coverage_worst']}, "
-        f"90 % reached on {total['reached_90pct']} of {total['floors']} floors "
+        (f"{total['runs']} runs of {floors}: " if total["runs"] != total["floors"] else "")
+        + f"median coverage {total['coverage_median']}, worst {total['coverage_worst']}, "
+        f"90 % reached on {total['reached_90pct']} of {of} "
         f"(median {t(total['t90_median_s'])}); rooms visited {total['rooms_visited']} of {total['rooms']}, "
-        f"every room on {total['floors_every_room_visited']} of {total['floors']} floors; "
+        f"every room on {total['floors_every_room_visited']} of {of}; "
         f"{total['crashes']} crashes"
     )
     for r in results:
@@ -304,7 +350,7 @@ def table(results: list[FloorResult], total: dict) -> str:
                 f"robot {b['id']} {b['mode']} at ({', '.join(f'{v:.1f}' for v in b['xyz_m'])})" for b in c["robots"]
             )
             speed = "?" if c["speed_ms"] is None else f"{c['speed_ms']:.2f}"
-            lines.append(f"- seed {r.seed}, {c['t_s']:.1f} s: into {c['into']} at {speed} m/s; {who}")
+            lines.append(f"- {r.label}, {c['t_s']:.1f} s: into {c['into']} at {speed} m/s; {who}")
     return "\n".join(lines)
 
 
@@ -316,12 +362,14 @@ def plot(results: list[FloorResult], path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(8, 4.5), dpi=100)
     for r in results:
-        ax.plot(np.arange(1, len(r.curve) + 1), r.curve, lw=1, label=f"seed {r.seed}")
+        ax.plot(np.arange(1, len(r.curve) + 1), r.curve, lw=1, label=r.label)
     ax.axhline(0.9, color="grey", ls="--", lw=0.8)
     ax.set_xlabel("simulated time (s)")
     ax.set_ylabel("free floor seen")
     ax.set_ylim(0, 1.02)
-    ax.set_title(f"coverage on {len(results)} generated floors")
+    floors = len({r.seed for r in results})
+    runs = "" if floors == len(results) else f" ({len(results)} runs)"
+    ax.set_title(f"coverage on {floors} generated floors{runs}")
     if len(results) <= 12:
         ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
@@ -341,6 +389,12 @@ def add_arguments(sub) -> None:
     s.add_argument("kind", choices=floorplan.KINDS)
     s.add_argument("--floors", type=int, default=20, help="how many floors: seeds 1..N (default 20)")
     s.add_argument("--seeds", default=None, help="these seeds instead, e.g. 3,7,11")
+    s.add_argument(
+        "--run-seeds",
+        default=None,
+        help="run each floor once per scenario seed given, e.g. 101,102 (the robots' noise drawn anew; "
+        "default: one run, the floor's seed): how far apart runs of one floor fall",
+    )
     s.add_argument("--size", default="24x16", help="WIDTHxHEIGHT in metres (default 24x16)")
     s.add_argument("--robots", type=int, default=40, help="robots in all (default 40)")
     s.add_argument("--duration", type=float, default=600.0, help="simulated seconds per floor (default 600)")
@@ -349,11 +403,9 @@ def add_arguments(sub) -> None:
 
 
 def run(args) -> int:
+    run_seeds = None if args.run_seeds is None else _seed_list("--run-seeds", args.run_seeds)
     if args.seeds:
-        try:
-            seeds = [int(v) for v in args.seeds.split(",")]
-        except ValueError:
-            raise UserError(f"--seeds {args.seeds!r}: expected integers separated by commas") from None
+        seeds = _seed_list("--seeds", args.seeds)
     else:
         if args.floors < 1:
             raise UserError(f"--floors {args.floors}: expected at least 1")
@@ -366,7 +418,7 @@ def run(args) -> int:
     floorplan.generate(seeds[0], size).to_toml(args.robots, args.duration)  # bad --robots: said before any work
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    results = sweep(seeds, args.robots, args.duration, size, args.jobs, out=out)
+    results = sweep(seeds, args.robots, args.duration, size, args.jobs, out=out, run_seeds=run_seeds)
     total = summarise(results)
     (out / "sweep.json").write_text(json.dumps({"summary": total, "floors": [asdict(r) for r in results]}, indent=1))
     md = table(results, total)
@@ -375,3 +427,13 @@ def run(args) -> int:
     print(md)
     print(f"→ {out}/sweep.json, sweep.md, coverage.png; floor-SEED.json and .png, each floor at its end")
     return 0
+
+
+def _seed_list(option: str, text: str) -> list[int]:
+    try:
+        seeds = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise UserError(f"{option} {text!r}: expected integers separated by commas") from None
+    if any(not 0 <= v < 2**63 for v in seeds) or len(set(seeds)) != len(seeds):
+        raise UserError(f"{option} {text!r}: expected distinct seeds from 0 to 2**63 - 1")
+    return seeds

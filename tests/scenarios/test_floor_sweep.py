@@ -58,6 +58,26 @@ def test_the_sweep_verb_writes_its_table_json_and_plot(tmp_path, capsys):
     assert main(["scenario", "sweep", "office", "--seeds", "x", "--out", str(out)]) == 2
 
 
+def test_run_seeds_run_each_floor_anew_and_the_floors_own_seed_is_the_default(tmp_path, capsys):
+    own = floor_sweep.run_floor(seed=2, robots=4, duration_s=3.0)
+    again = floor_sweep.run_floor(seed=2, robots=4, duration_s=3.0, run_seed=2)
+    assert own.run_seed is None and again.digest == own.digest  # the floor's seed is the scenario's
+    out = tmp_path / "runs"
+    args = ["scenario", "sweep", "office", "--seeds", "2", "--run-seeds", "5,6", "--robots", "4", "--duration", "3"]
+    assert main([*args, "--jobs", "1", "--out", str(out)]) == 0
+    data = json.loads((out / "sweep.json").read_text())
+    assert (data["summary"]["floors"], data["summary"]["runs"]) == (1, 2)
+    runs = {r["run_seed"]: r for r in data["floors"]}
+    assert sorted(runs) == [5, 6] and len({own.digest, runs[5]["digest"], runs[6]["digest"]}) == 3
+    assert json.loads((out / "floor-2-run6.json").read_text()) == runs[6]
+    assert (out / "floor-2-run5.png").stat().st_size > 10_000
+    md = (out / "sweep.md").read_text()
+    assert "| seed | run |" in md and "| 2 | 5 |" in md and "2 runs of 1 floor:" in md
+    capsys.readouterr()
+    assert main([*args[:-4], "--run-seeds", "5,5", "--out", str(out)]) == 2  # the same run twice: said at once
+    assert "--run-seeds '5,5'" in capsys.readouterr().err
+
+
 def test_a_crash_is_logged_with_where_how_fast_and_each_robots_mode():
     sim = Lockstep(scenario.load("minimal"))
     a, b = sim.ids[:2]
