@@ -271,7 +271,9 @@ def sweep(
     if progress:
         from tqdm import tqdm
 
-        what = f"{len(seeds)} floors" + (f" x {len(run_seeds)} runs" if run_seeds else "")
+        what = f"{len(seeds)} floors" + (
+            f" x {len(run_seeds)} run seed{'s' * (len(run_seeds) != 1)}" if run_seeds else ""
+        )
         bar = tqdm(total=len(todo), unit="run", desc=f"{what}, {robots} robots, {duration_s:g} s")
 
     def done(res: FloorResult) -> FloorResult:
