@@ -136,9 +136,10 @@ class NavigationParams:
 class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/swarm.py
     # Reverse hop counts past this stop propagating (the paper's RH_MAX; it gives no value). A
     # beacon this many hops from any empty space is in covered floor: a tip there redeploys
-    # towards the demand gradient. At 20, more hops than a 40-robot network has, nobody ever
-    # did while any edge was left, and generated floors ran out of explorers with rooms
-    # unseen (floor 10: 0.91 and 5 of 6 rooms at 20, 0.99 and 6 of 6 at 5).
+    # towards the demand gradient. At 20, more hops than a 40-robot network spans on a
+    # generated floor, covered floor kept its beacons while any edge was left, and the floors
+    # ran out of explorers with rooms unseen (floor 10: 0.91 and 5 of 6 rooms at 20, 0.99 and
+    # 6 of 6 at 5). Below 5 `office` loses its figure (0.585 in 300 s at 3): README, Generated floors.
     rh_max: int = 5
     launch_interval_s: float = 10.0  # between consecutive explorer launches from the base
     first_launch_s: float = 1.0  # launch slot 0 leaves at this time (lets the base label its surroundings first)
