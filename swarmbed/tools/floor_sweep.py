@@ -308,7 +308,7 @@ def summarise(results: list[FloorResult]) -> dict:
         "reached_90pct": len(t90),
         "rooms": rooms,
         "rooms_visited": sum(r.rooms_visited for r in results),
-        "floors_every_room_visited": sum(1 for r in results if r.rooms_visited == r.rooms),  # runs, with run seeds
+        "runs_every_room_visited": sum(1 for r in results if r.rooms_visited == r.rooms),
         "crashes": sum(sum(r.crashes.values()) for r in results),
         "landings": dict(sum((Counter(r.landings) for r in results), Counter())),
     }
@@ -343,7 +343,7 @@ def table(results: list[FloorResult], total: dict) -> str:
         + f"median coverage {total['coverage_median']}, worst {total['coverage_worst']}, "
         f"90 % reached on {total['reached_90pct']} of {of} "
         f"(median {t(total['t90_median_s'])}); rooms visited {total['rooms_visited']} of {total['rooms']}, "
-        f"every room on {total['floors_every_room_visited']} of {of}; "
+        f"every room on {total['runs_every_room_visited']} of {of}; "
         f"{total['crashes']} crashes"
     )
     for r in results:
@@ -427,7 +427,7 @@ def run(args) -> int:
     (out / "sweep.md").write_text(md + "\n")
     plot(results, out / "coverage.png")
     print(md)
-    print(f"→ {out}/sweep.json, sweep.md, coverage.png; floor-SEED.json and .png, each floor at its end")
+    print(f"→ {out}/sweep.json, sweep.md, coverage.png; floor-SEED[-runR].json and .png, each run at its end")
     return 0
 
 

@@ -69,6 +69,8 @@ def test_run_seeds_run_each_floor_anew_and_the_floors_own_seed_is_the_default(tm
     assert (data["summary"]["floors"], data["summary"]["runs"]) == (1, 2)
     runs = {r["run_seed"]: r for r in data["floors"]}
     assert sorted(runs) == [5, 6] and len({own.digest, runs[5]["digest"], runs[6]["digest"]}) == 3
+    every = sum(r["rooms_visited"] == r["rooms"] for r in runs.values())
+    assert data["summary"]["runs_every_room_visited"] == every  # counted per run, not per floor
     assert json.loads((out / "floor-2-run6.json").read_text()) == runs[6]
     assert (out / "floor-2-run5.png").stat().st_size > 10_000
     md = (out / "sweep.md").read_text()
