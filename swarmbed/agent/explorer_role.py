@@ -415,8 +415,11 @@ class ExplorerRole:
         elif self.mode in (M.HOLD, M.LANDING):
             terms_b = {"v": np.zeros(2), "w": np.zeros(2)}
             yaw = 0.0
-        else:
+        elif self.lost_since_s is not None and now - self.lost_since_s < self.nav.hold_command_s:
             terms_b = dict(self.hold_terms)  # a short gap in the fixes: keep the last command
+            yaw = 0.0
+        else:
+            terms_b = {"v": np.zeros(2), "w": np.zeros(2)}  # a longer one: level (NavigationParams.hold_command_s)
             yaw = 0.0
         u_oa, o_b = (
             self.avoidance.step(sense.proximity_m, self.delta, robots)

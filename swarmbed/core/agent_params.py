@@ -122,6 +122,12 @@ class NavigationParams:
     beacon_ttl_ticks: int = 150  # an explorer forgets a beacon it has not heard of for this long
     beta_max_age_ticks: int = 10  # an older β is not used
     lost_reference_s: float = 1.0  # no usable reference this long: hold, then land
+    # A gap in the fixes shorter than this keeps the last command (fixes come every two or
+    # three ticks; 99.7 % of the gaps on a 40-robot floor are 5 ticks or shorter). A longer
+    # one flies level until a fix comes back or lost_reference_s says hold: the velocity
+    # estimate behind the last command is that old, and held for a second a wrong one tilts
+    # the robot into a wall (generated floor 4, run seed 101: 2.6 m/s after 1.1 s held).
+    hold_command_s: float = 0.15
     switch_margin_m: float = 0.3  # another beacon must be this far behind before the explorer switches
     # A beacon steeper than this is "overhead" (≈ 66°): the IR sensor is unreliable within
     # 0.35 rad of the vertical (world.ir.overhead_cone_rad, elevations above 1.22 rad);

@@ -7,6 +7,7 @@ World, the brains and the radio Channel).
 
 import math
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -278,6 +279,39 @@ def test_an_explorer_whose_beacons_fall_silent_holds_then_lands_within_a_second(
     i = next(i for i, (t, _, _) in enumerate(modes) if t >= first_landing)
     assert np.all(np.diff(h_ref[i : i + 50]) < 0)  # sinking from there
     assert landed_after_s < 10.0 and world.state[1] == wire.RobotState.LANDED  # on the floor, not crashed
+
+
+def test_through_a_gap_in_the_fixes_an_explorer_keeps_its_command_for_hold_command_s_then_flies_level():
+    """A stale command held open-loop for a second tilted floor 4's explorer 15 into a wall at 2.6 m/s."""
+    sim = Lockstep(HALL.with_robot_count(2))
+    brain = sim.brains[1]
+    while True:
+        done = sim.step()
+        explorer = brain.controller.explorer
+        d = done.decisions[1].telemetry
+        if (
+            explorer.mode == "waypoint"
+            and d.terms.get("fix") == 1.0
+            and math.hypot(d.terms["vx_b_ms"], d.terms["vy_b_ms"]) > 0.2
+        ):
+            break
+    last = done.senses[1]
+    held = explorer.hold_terms["v"] + explorer.hold_terms["w"]
+    assert np.linalg.norm(held) > 0.01  # a command worth holding
+    hold_s = HALL.agent.navigation.hold_command_s
+    tilts = []
+    for i in range(1, round(0.5 / 0.02)):  # the reference's IR goes dark; nothing else changes
+        s = msgspec.structs.replace(last, tick=last.tick + i, sim_time_s=last.sim_time_s + 0.02 * i, detections=[])
+        out = explorer.step(s, [])
+        assert out.terms["fix"] == 0.0 and out.mode == "waypoint"
+        # what is not obstacle avoidance (the proximity sensors still see the base beside it)
+        tilts.append(
+            (0.02 * (i - 1), math.hypot(out.pitch_rad - out.terms["pitch_oa"], out.roll_rad - out.terms["roll_oa"]))
+        )
+    kept = [t for gap, t in tilts if gap < hold_s - 1e-9]
+    level = [t for gap, t in tilts if gap >= hold_s + 1e-9]
+    assert kept and min(kept) > 0.005  # the last command, held
+    assert level and max(level) < 1e-9  # then level, but for avoidance
 
 
 def test_an_explorer_that_cannot_reach_its_spot_reports_it_after_spot_reach_s():
