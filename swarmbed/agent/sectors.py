@@ -367,6 +367,50 @@ def spot_distance_m(
     return min(spacing_m, r - wall_margin_m)
 
 
+NEW_FLOOR_CELL_M = 0.25  # the grid `new_floor_m2` counts on
+
+
+@functools.lru_cache(maxsize=8)
+def _disc(radius_m: float) -> np.ndarray:
+    """(K, 2) the centres of the NEW_FLOOR_CELL_M cells within `radius_m` of the origin."""
+    c = NEW_FLOOR_CELL_M
+    k = int(radius_m / c)
+    g = (np.arange(-k, k + 1) * c)[None, :]
+    x, y = np.broadcast_to(g.T, (2 * k + 1, 2 * k + 1)).ravel(), np.broadcast_to(g, (2 * k + 1, 2 * k + 1)).ravel()
+    inside = np.hypot(x, y) <= radius_m
+    out = np.stack([x[inside], y[inside]], axis=1)
+    out.flags.writeable = False
+    return out
+
+
+def new_floor_m2(
+    ranges_m: ArrayLike,
+    spot_xy: tuple[float, float],
+    beacons_xy: Sequence[tuple[float, float]],
+    radius_m: float,
+    reach_m: float | None = None,
+) -> float:
+    """The floor a beacon at `spot_xy` would add: within `radius_m` of it, in sight of this beacon, farther than `radius_m` from it and from every beacon in `beacons_xy`.
+
+    Ours, beyond the paper. "In sight" is inside the readings (each point against the
+    reading nearest its bearing): the floor this beacon knows is there. A reading at the
+    sensor's reach (`reach_m`, within 5 %, as `spot_distance_m` takes it) saw no wall: open
+    beyond. What lies behind a wall or round a corner is not counted, so a spot's worth is
+    a lower bound; that is what a door's spot (`gaps`) is for.
+    """
+    r = np.nan_to_num(np.asarray(ranges_m, dtype=float).reshape(-1), nan=0.0, posinf=0.0, neginf=0.0)
+    if reach_m is not None:
+        r = np.where(r >= 0.95 * reach_m, np.inf, r)
+    p = _disc(radius_m) + np.asarray(spot_xy, dtype=float)[None, :]
+    d = np.hypot(p[:, 0], p[:, 1])
+    bearing = np.mod(np.arctan2(-p[:, 1], p[:, 0]), TWO_PI)
+    nearest = np.floor(bearing / (TWO_PI / len(r)) + 0.5).astype(int) % len(r)
+    new = (d <= r[nearest]) & (d > radius_m)
+    for bx, by in beacons_xy:
+        new &= np.hypot(p[:, 0] - bx, p[:, 1] - by) > radius_m
+    return float(new.sum()) * NEW_FLOOR_CELL_M**2
+
+
 def polar_to_xy(range_m: float, bearing_rad: float) -> tuple[float, float]:
     """A horizontal point at `range_m`, `bearing_rad` (clockwise) in the body frame: (r cos α, −r sin α), eq. 2."""
     return range_m * math.cos(bearing_rad), -range_m * math.sin(bearing_rad)

@@ -455,7 +455,13 @@ class BeaconLogic:
             if s < gap_m:  # too close to this beacon: the spot is already covered from here
                 return False
             x, y = sectors.polar_to_xy(s, direction)
-            return all(math.hypot(x - bx, y - by) >= gap_m for bx, by in beacons_xy)
+            if not all(math.hypot(x - bx, y - by) >= gap_m for bx, by in beacons_xy):
+                return False
+            # Ours: a spot must add floor nobody sees yet (a spot kept, half as much: no flapping).
+            need_m2 = p.min_new_floor_m2 * (0.5 if slack_m > 0 else 1.0)
+            return (
+                need_m2 <= 0 or sectors.new_floor_m2(ranges, (x, y), beacons_xy, p.sees_m, self.range_cap_m) >= need_m2
+            )
 
         # (_kept_expansion reads the last period's expansion, refilling and through_gap: before
         # they are set again, below and in _expansion)

@@ -176,6 +176,13 @@ class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/
     open_sector_rad: float = 1.5  # an empty sector this wide (86 deg) is a large open area: confine to cardinals
     cardinal_clear_rad: float = 0.6  # a cardinal direction must lie this far inside the open sector's edges
     beacon_spacing_m: float = 4.0  # distance from a beacon to the spot it asks a new beacon to perch at
+    # A spot in an empty sector (ours, agent/sectors.py `new_floor_m2`) must add this much floor
+    # that the beacon sees and no beacon it sees is within sees_m of (the scenarios' coverage
+    # radius); a spot it offers already is kept down to half. 0: any spot (the paper's rule).
+    # Without it, rooms filled up with beacons that saw nothing new while far rooms waited
+    # (generated floor 12: five beacons in a 5 m x 7 m room, room-3 never reached).
+    min_new_floor_m2: float = 2.0
+    sees_m: float = 3.0
     min_spot_gap_m: float = 2.5  # a spot (or a perch) closer than this to a known beacon is refused
     wall_margin_m: float = 0.8  # a spot stays this far short of a wall seen in its direction
     range_window_ticks: int = 50  # a perched beacon smooths its readings over this many frames
@@ -213,6 +220,10 @@ class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/
                 f"gap_max_rays = {self.gap_max_rays}, gap_jump_m = {self.gap_jump_m}, spot_reach_s = "
                 f"{self.spot_reach_s}, spot_retry_s = {self.spot_retry_s}: expected gap_max_rays >= 0 (0: no doors),"
                 " gap_jump_m > 0, spot_reach_s > 0, spot_retry_s > 0"
+            )
+        if self.min_new_floor_m2 < 0 or self.sees_m <= 0:
+            raise ValueError(
+                f"min_new_floor_m2 = {self.min_new_floor_m2}, sees_m = {self.sees_m}: expected >= 0 and > 0"
             )
         if not 0.0 < self.min_empty_sector_rad <= self.open_sector_rad:
             raise ValueError(

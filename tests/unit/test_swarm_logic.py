@@ -89,7 +89,8 @@ def test_a_spot_at_the_threshold_is_kept_within_the_slack_not_past_it():
     SPOT_SLACK_M of the threshold, and given up when it falls further, or is reported taken."""
     from swarmbed.agent.swarm import SPOT_SLACK_M
 
-    logic = BeaconLogic(9, P)
+    # The walls 1.5 m round leave such a spot next to no new floor: the distances alone are tested.
+    logic = BeaconLogic(9, dataclasses.replace(P, min_new_floor_m2=0.0))
 
     def scan(ahead_m):
         r = [1.5] * 32
