@@ -368,6 +368,7 @@ def spot_distance_m(
 
 
 NEW_FLOOR_CELL_M = 0.25  # the grid `new_floor_m2` counts on
+OPEN_M = 100.0  # `new_floor_m2`: a reading that saw no wall, as a wall point
 
 
 @functools.lru_cache(maxsize=8)
@@ -392,8 +393,8 @@ def new_floor_m2(
 ) -> float:
     """The floor a beacon at `spot_xy` would add: within `radius_m` of it, in sight of this beacon, farther than `radius_m` from it and from every beacon in `beacons_xy`.
 
-    Ours, beyond the paper. "In sight" is inside the readings (each point against the
-    reading nearest its bearing): the floor this beacon knows is there. A reading at the
+    Ours, beyond the paper. "In sight" is inside the polygon of the readings' wall points
+    (a straight wall between two rays lies on its edge): the floor this beacon knows is there. A reading at the
     sensor's reach (`reach_m`, within 5 %, as `spot_distance_m` takes it) saw no wall: open
     beyond. What lies behind a wall or round a corner is not counted, so a spot's worth is
     a lower bound; that is what a door's spot (`gaps`) is for.
@@ -403,9 +404,17 @@ def new_floor_m2(
         r = np.where(r >= 0.95 * reach_m, np.inf, r)
     p = _disc(radius_m) + np.asarray(spot_xy, dtype=float)[None, :]
     d = np.hypot(p[:, 0], p[:, 1])
-    bearing = np.mod(np.arctan2(-p[:, 1], p[:, 0]), TWO_PI)
-    nearest = np.floor(bearing / (TWO_PI / len(r)) + 0.5).astype(int) % len(r)
-    new = (d <= r[nearest]) & (d > radius_m)
+    n = len(r)
+    r = np.minimum(r, OPEN_M)
+    i = np.floor(np.mod(np.arctan2(-p[:, 1], p[:, 0]), TWO_PI) / (TWO_PI / n)).astype(int) % n
+    j = (i + 1) % n
+    a = reading_angles(n)
+    ax, ay = r[i] * np.cos(a[i]), -r[i] * np.sin(a[i])  # the wall points of the readings either side
+    bx, by = r[j] * np.cos(a[j]), -r[j] * np.sin(a[j])
+    ex, ey = bx - ax, by - ay
+    # on this beacon's side of the line between them (a straight wall lies on it)
+    inside = (ex * (p[:, 1] - ay) - ey * (p[:, 0] - ax)) * (ex * -ay - ey * -ax) >= 0
+    new = inside & (d > radius_m)
     for bx, by in beacons_xy:
         new &= np.hypot(p[:, 0] - bx, p[:, 1] - by) > radius_m
     return float(new.sum()) * NEW_FLOOR_CELL_M**2

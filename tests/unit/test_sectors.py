@@ -270,3 +270,48 @@ def test_a_junction_seen_from_its_corner_is_expanded_into_along_one_of_its_corri
     assert found is not None
     assert min(sectors.angular_distance(found.direction_rad, c) for c in (0.0, math.pi / 2)) < 0.3, found
     assert sectors.spot_distance_m(ranges, found.direction_rad, P.beacon_spacing_m, P.wall_margin_m, 8.0) >= 3.0
+
+
+# -- the floor a spot would add (new_floor_m2) -------------------------------------------
+
+
+def corridor_scan(half_width_m: float, n: int = 32, reach_m: float = 8.0) -> np.ndarray:
+    """A scanner in the middle of a corridor along the nose: each ray to the nearer wall, or the reach."""
+    s = np.abs(np.sin(sectors.reading_angles(n)))
+    return np.minimum(reach_m, np.divide(half_width_m, s, out=np.full(n, np.inf), where=s > 1e-9))
+
+
+def test_a_spot_in_open_floor_adds_its_disc_less_what_this_beacon_sees():
+    # Two discs of 3 m, 4 m apart, overlap by 2 R^2 acos(d / 2R) - (d / 2) sqrt(4 R^2 - d^2).
+    r, d = 3.0, 4.0
+    lens = 2 * r**2 * math.acos(d / (2 * r)) - d / 2 * math.sqrt(4 * r**2 - d**2)
+    got = sectors.new_floor_m2([8.0] * 32, (4.0, 0.0), [], r, reach_m=8.0)
+    assert got == pytest.approx(math.pi * r**2 - lens, rel=0.03)
+
+
+def test_a_spot_down_a_corridor_adds_the_corridor_beyond_what_this_beacon_sees():
+    scan = corridor_scan(1.0)
+    assert sectors.new_floor_m2(scan, (4.0, 0.0), [], 3.0, reach_m=8.0) == pytest.approx(2.0 * 4.0, rel=0.15)
+    # behind, the way it came: the same, mirrored
+    assert sectors.new_floor_m2(scan, (-4.0, 0.0), [], 3.0, reach_m=8.0) == pytest.approx(2.0 * 4.0, rel=0.15)
+
+
+def test_a_spot_next_to_a_beacon_that_sees_it_all_adds_nothing():
+    scan = corridor_scan(1.0)
+    assert (
+        sectors.new_floor_m2(scan, (4.0, 0.0), [(6.0, 0.0)], 3.0, reach_m=8.0) <= 1.0
+    )  # the grid's cells at its walls
+    # the corridor from 3 m from here to 3 m short of it: x 2.83-5.17 m at its walls
+    assert sectors.new_floor_m2(scan, (4.0, 0.0), [(8.0, 0.0)], 3.0, reach_m=8.0) == pytest.approx(2.0 * 2.3, rel=0.1)
+
+
+def test_floor_behind_a_wall_is_not_counted_and_a_reading_at_the_reach_is_open_beyond():
+    # A round room 3.5 m in radius: a spot 2.5 m out adds the ring 3-3.5 m within 3 m of it,
+    # 2 acos(0.48) / 2 pi of the ring's area (10.2 m^2), not the 14.6 m^2 the open floor would give.
+    ring = math.pi * (3.5**2 - 3.0**2) * 2 * math.acos((3.25**2 + 2.5**2 - 9.0) / (2 * 3.25 * 2.5)) / (2 * math.pi)
+    assert sectors.new_floor_m2([3.5] * 32, (2.5, 0.0), [], 3.0, reach_m=8.0) == pytest.approx(ring, rel=0.15)
+    assert sectors.new_floor_m2([8.0] * 32, (2.5, 0.0), [], 3.0, reach_m=8.0) > 12.0
+    # Proximity's 3 m reach: nothing seen ahead, so all of it is open; taken as walls, nothing is.
+    prox = [3.0] * 8
+    assert sectors.new_floor_m2(prox, (4.0, 0.0), [], 3.0, reach_m=3.0) > 15.0
+    assert sectors.new_floor_m2(prox, (4.0, 0.0), [], 3.0) == 0.0
