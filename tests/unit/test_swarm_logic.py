@@ -82,6 +82,31 @@ def test_edge_beacon_guides_to_the_empty_sector_at_the_spacing():
     assert out.hop.flags & FLAG_EDGE
 
 
+def test_a_spot_that_adds_no_new_floor_is_not_offered():
+    """A corridor along the nose, the neighbour it came from 4 m behind, another 6.5 m ahead:
+    the spot 4 m out keeps min_spot_gap_m from both, but the one ahead sees what it would."""
+    s = np.abs(np.sin(sectors.reading_angles(32)))
+    corridor = np.minimum(8.0, np.divide(1.0, s, out=np.full(32, np.inf), where=s > 1e-9)).tolist()
+    behind, ahead = det(3, 4.0, math.pi), det(4, 6.5, 0.0)
+    packets = [HopPacket(3, fwd=2, rev=2, demand=2), HopPacket(4, fwd=4, rev=2, demand=2)]
+
+    def settle(params, detections):
+        logic = BeaconLogic(9, params)
+        for i in range(8):
+            out = logic.step(sense(i * PERIOD, scanner=corridor, detections=detections), packets)
+        return logic, out
+
+    assert P.min_spot_gap_m <= 6.5 - P.beacon_spacing_m
+    _, out = settle(P, [behind, ahead])
+    assert out.nav.kind != EXPAND and out.mode == "relay"
+    _, out = settle(dataclasses.replace(P, min_new_floor_m2=0.0), [behind, ahead])  # the paper's rule
+    assert out.nav.kind == EXPAND and out.nav.d_m[:2] == pytest.approx((P.beacon_spacing_m, 0.0), abs=1e-9)
+    logic, out = settle(P, [behind])  # nobody ahead: the corridor there is new
+    assert out.nav.kind == EXPAND and out.mode == "edge"
+    ranges = logic.smoothed_ranges()
+    assert sectors.new_floor_m2(ranges, (4.0, 0.0), [(-4.0, 0.0)], P.sees_m, logic.range_cap_m) >= P.min_new_floor_m2
+
+
 def test_a_spot_at_the_threshold_is_kept_within_the_slack_not_past_it():
     """Generated floor 7's lobby beacon had a wall 3.30-3.33 m ahead: a spot 2.50-2.53 m out,
     against min_spot_gap_m = 2.5. Offered and withdrawn as the readings' noise went, it swung
