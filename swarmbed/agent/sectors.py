@@ -394,18 +394,22 @@ def new_floor_m2(
     """The floor a beacon at `spot_xy` would add: within `radius_m` of it, in sight of this beacon, farther than `radius_m` from it and from every beacon in `beacons_xy`.
 
     Ours, beyond the paper. "In sight" is inside the polygon of the readings' wall points
-    (a straight wall between two rays lies on its edge): the floor this beacon knows is there. A reading at the
-    sensor's reach (`reach_m`, within 5 %, as `spot_distance_m` takes it) saw no wall: open
-    beyond. What lies behind a wall or round a corner is not counted, so a spot's worth is
-    a lower bound; that is what a door's spot (`gaps`) is for.
+    (a straight wall between two rays lies on its edge): the floor this beacon knows is
+    there. A reading at the sensor's reach (`reach_m`, within 5 %, as `spot_distance_m`
+    takes it; +inf too) saw no wall: open beyond, its wall point OPEN_M away. A reading of
+    0 or NaN (a failed ray) sees nothing either side of it. An estimate, not a bound: what
+    lies behind a wall or round a corner is not counted (that is what a door's spot,
+    `gaps`, is for), while the edge from a jamb's reading to a far one, and a learned reach
+    (the longest reading so far, in a closed room a wall), count some floor behind a wall.
     """
-    r = np.nan_to_num(np.asarray(ranges_m, dtype=float).reshape(-1), nan=0.0, posinf=0.0, neginf=0.0)
-    if reach_m is not None:
-        r = np.where(r >= 0.95 * reach_m, np.inf, r)
-    p = _disc(radius_m) + np.asarray(spot_xy, dtype=float)[None, :]
-    d = np.hypot(p[:, 0], p[:, 1])
+    r = np.nan_to_num(np.asarray(ranges_m, dtype=float).reshape(-1), nan=0.0, posinf=OPEN_M, neginf=0.0)
     n = len(r)
+    if n < 3:
+        return 0.0
+    if reach_m is not None:
+        r = np.where(r >= 0.95 * reach_m, OPEN_M, r)
     r = np.minimum(r, OPEN_M)
+    p = _disc(radius_m) + np.asarray(spot_xy, dtype=float)[None, :]
     i = np.floor(np.mod(np.arctan2(-p[:, 1], p[:, 0]), TWO_PI) / (TWO_PI / n)).astype(int) % n
     j = (i + 1) % n
     a = reading_angles(n)
@@ -413,10 +417,11 @@ def new_floor_m2(
     bx, by = r[j] * np.cos(a[j]), -r[j] * np.sin(a[j])
     ex, ey = bx - ax, by - ay
     # on this beacon's side of the line between them (a straight wall lies on it)
-    inside = (ex * (p[:, 1] - ay) - ey * (p[:, 0] - ax)) * (ex * -ay - ey * -ax) >= 0
-    new = inside & (d > radius_m)
-    for bx, by in beacons_xy:
-        new &= np.hypot(p[:, 0] - bx, p[:, 1] - by) > radius_m
+    beacon_side = ex * -ay - ey * -ax
+    inside = ((ex * (p[:, 1] - ay) - ey * (p[:, 0] - ax)) * beacon_side >= 0) & (beacon_side != 0)
+    new = inside & (r[i] > 0) & (r[j] > 0) & (np.hypot(p[:, 0], p[:, 1]) > radius_m)
+    for qx, qy in beacons_xy:
+        new &= np.hypot(p[:, 0] - qx, p[:, 1] - qy) > radius_m
     return float(new.sum()) * NEW_FLOOR_CELL_M**2
 
 

@@ -449,19 +449,20 @@ class BeaconLogic:
         def spot(direction: float) -> float:
             return sectors.spot_distance_m(ranges, direction, p.beacon_spacing_m, p.wall_margin_m, self.range_cap_m)
 
-        def accept(direction: float, slack_m: float = 0.0) -> bool:
+        def accept(direction: float, kept: bool = False) -> bool:
+            """Whether the spot that way may be offered; `kept`: it is offered already (`_kept_expansion`)."""
             s = spot(direction)
-            gap_m = p.min_spot_gap_m - slack_m
+            gap_m = p.min_spot_gap_m - (min(SPOT_SLACK_M, max(p.min_spot_gap_m - p.spot_taken_m, 0.0)) if kept else 0.0)
             if s < gap_m:  # too close to this beacon: the spot is already covered from here
                 return False
             x, y = sectors.polar_to_xy(s, direction)
             if not all(math.hypot(x - bx, y - by) >= gap_m for bx, by in beacons_xy):
                 return False
-            # Ours: a spot must add floor nobody sees yet (a spot kept, half as much: no flapping).
-            need_m2 = p.min_new_floor_m2 * (0.5 if slack_m > 0 else 1.0)
-            return (
-                need_m2 <= 0 or sectors.new_floor_m2(ranges, (x, y), beacons_xy, p.sees_m, self.range_cap_m) >= need_m2
-            )
+            # Ours: a spot must add floor no beacon covers yet (a spot kept, half as much: no flapping).
+            need_m2 = p.min_new_floor_m2 * (0.5 if kept else 1.0)
+            if need_m2 <= 0:
+                return True
+            return sectors.new_floor_m2(ranges, (x, y), beacons_xy, p.coverage_radius_m, self.range_cap_m) >= need_m2
 
         # (_kept_expansion reads the last period's expansion, refilling and through_gap: before
         # they are set again, below and in _expansion)
@@ -473,7 +474,7 @@ class BeaconLogic:
             return found, spot(found.direction_rad)
         return self._gap_expansion(ranges, labels, beacons_xy)
 
-    def _kept_expansion(self, labels: np.ndarray, accept: Callable[[float, float], bool]) -> sectors.Expansion | None:
+    def _kept_expansion(self, labels: np.ndarray, accept: Callable[[float, bool], bool]) -> sectors.Expansion | None:
         """With no new spot to offer: the sector spot offered last period, if acceptable within `SPOT_SLACK_M`.
 
         A new spot is accepted at `min_spot_gap_m` from this beacon and the others; the one
@@ -493,9 +494,7 @@ class BeaconLogic:
             # closed (an explorer found it taken), a neighbour redeployed that way, a beacon
             # beside it now, or a reading under empty_threshold_m that way
             return None
-        p = self.params
-        slack_m = min(SPOT_SLACK_M, max(p.min_spot_gap_m - p.spot_taken_m, 0.0))
-        return e if accept(e.direction_rad, slack_m) else None
+        return e if accept(e.direction_rad, True) else None
 
     def _gap_expansion(
         self, ranges: np.ndarray, labels: np.ndarray, beacons_xy: list[tuple[float, float]]

@@ -137,6 +137,13 @@ class NavigationParams:
     perch_ceiling_margin_m: float = 0.6  # a d^b tip this close to the beacon's ceiling is a perch point
     beacon_height_lowpass_min: float = 0.02  # the beacon's height is a running mean, down to this weight
 
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.hold_command_s <= self.lost_reference_s:
+            raise ValueError(
+                f"hold_command_s = {self.hold_command_s}, lost_reference_s = {self.lost_reference_s}: expected"
+                " 0 <= hold_command_s <= lost_reference_s (a gap in the fixes is held, then flown level, then held still)"
+            )
+
 
 @dataclass(frozen=True)
 class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/swarm.py
@@ -177,12 +184,13 @@ class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/
     cardinal_clear_rad: float = 0.6  # a cardinal direction must lie this far inside the open sector's edges
     beacon_spacing_m: float = 4.0  # distance from a beacon to the spot it asks a new beacon to perch at
     # A spot in an empty sector (ours, agent/sectors.py `new_floor_m2`) must add this much floor
-    # that the beacon sees and no beacon it sees is within sees_m of (the scenarios' coverage
-    # radius); a spot it offers already is kept down to half. 0: any spot (the paper's rule).
+    # that the beacon sees and no beacon it sees is within coverage_radius_m of (the radius
+    # `[success] coverage_radius_m` counts by default); a spot it offers already is kept down
+    # to half. 0: any spot (the paper's rule).
     # Without it, rooms filled up with beacons that saw nothing new while far rooms waited
     # (generated floor 12: five beacons in a 5 m x 7 m room, room-3 never reached).
     min_new_floor_m2: float = 2.0
-    sees_m: float = 3.0
+    coverage_radius_m: float = 3.0
     min_spot_gap_m: float = 2.5  # a spot (or a perch) closer than this to a known beacon is refused
     wall_margin_m: float = 0.8  # a spot stays this far short of a wall seen in its direction
     range_window_ticks: int = 50  # a perched beacon smooths its readings over this many frames
@@ -221,9 +229,10 @@ class SwarmParams:  # Sect. III-B; agent/sectors.py, agent/hop_counts.py, agent/
                 f"{self.spot_reach_s}, spot_retry_s = {self.spot_retry_s}: expected gap_max_rays >= 0 (0: no doors),"
                 " gap_jump_m > 0, spot_reach_s > 0, spot_retry_s > 0"
             )
-        if self.min_new_floor_m2 < 0 or self.sees_m <= 0:
+        if self.min_new_floor_m2 < 0 or self.coverage_radius_m <= 0:
             raise ValueError(
-                f"min_new_floor_m2 = {self.min_new_floor_m2}, sees_m = {self.sees_m}: expected >= 0 and > 0"
+                f"min_new_floor_m2 = {self.min_new_floor_m2}, coverage_radius_m = {self.coverage_radius_m}:"
+                " expected min_new_floor_m2 >= 0 (0: any spot) and coverage_radius_m > 0"
             )
         if not 0.0 < self.min_empty_sector_rad <= self.open_sector_rad:
             raise ValueError(

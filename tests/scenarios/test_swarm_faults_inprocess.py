@@ -53,20 +53,26 @@ def refill_distances(run: Run) -> dict[int, float]:
 
 
 # Which nine survivors perch where is chaotic: one flight 0.2 s different at 4 s moves the
-# last beacons by metres. At 180d449, hall_kills reaches 0.9 within its 180 s under run seeds
-# 2-7 (80-101 s) and not under its own (0.82: two refills perched off the lattice); at
-# c9982d2 it did under 1, 6 and 7 only. One seed is a coin flip: the floor is judged on three.
+# last beacons by metres, and one seed is a coin flip. With the gap hold and the new-floor
+# spots, hall_kills reaches 0.9 in 101 s under run seeds 2 and 3, not under its own (0.82 at
+# 180 s: two refills perched off the lattice); before them, under 1, 6 and 7 of seeds 1-7
+# (README, The swarm, reproduced). So coverage is judged on three seeds.
 COVERAGE_RUN_SEEDS = 3  # the scenario's own seed and the next two
 COVERAGE_RUNS_NEEDED = 2
 
 
-def kill_and_recover(sc: scenario.Scenario) -> tuple[Run, bool]:
-    """hall_kills under `sc`'s seed: stepped past its kill until 90 % coverage or its end; (the run, reached)."""
+def kill_and_recover(sc: scenario.Scenario) -> tuple[Run, float, float, bool]:
+    """hall_kills under `sc`'s seed, to 90 % coverage or its end: (the run, coverage before the kill, after it, reached)."""
     run = Run(sc)
-    return run, run.run(lambda r: r.coverage_now >= 0.9, max_s=sc.duration_s)
+    (kill,) = faults.schedule(sc, ("kill",))
+    step_to_tick(run, kill.tick)
+    before = run.cover.fraction(run.beacons_xy())
+    run.step()
+    after = run.cover.fraction(run.beacons_xy())
+    return run, before, after, run.run(lambda r: r.coverage_now >= 0.9, max_s=sc.duration_s)
 
 
-@pytest.mark.timeout(1200)
+@pytest.mark.timeout(300 * COVERAGE_RUN_SEEDS)  # a run is 20-60 s here
 def test_thirty_percent_of_the_robots_killed_mid_run_and_coverage_still_reaches_90_percent():
     sc = scenario.load("hall_kills")
     (kill,) = faults.schedule(sc, ("kill",))
@@ -110,11 +116,12 @@ def test_thirty_percent_of_the_robots_killed_mid_run_and_coverage_still_reaches_
     assert run.coverage_now > before  # the network regained what it lost, and more
     # The report's own verdict on the same layout: killed beacons are DEAD, not perched.
     assert (run.cover.fraction(run.beacons_xy()) >= sc.success.coverage_min_frac) == reached
-    runs = {sc.seed: (reached, run.coverage_now, run.t_s, run.count("crash"))}
+    runs = {sc.seed: (reached, round(before - after, 3), round(run.coverage_now, 3), run.t_s, run.count("crash"))}
     for seed in range(sc.seed + 1, sc.seed + COVERAGE_RUN_SEEDS):
-        other, ok = kill_and_recover(sc.replace(seed=seed))
-        runs[seed] = (ok, other.coverage_now, other.t_s, other.count("crash"))
-    print(f"run seed: (90 % reached, coverage, at s, crashes) {runs}")
+        other, was, left, ok = kill_and_recover(sc.replace(seed=seed))
+        runs[seed] = (ok, round(was - left, 3), round(other.coverage_now, 3), other.t_s, other.count("crash"))
+    print(f"run seed: (90 % reached, coverage the kill cost, coverage at the end, at s, crashes) {runs}")
+    assert all(cost > 0.05 for _, cost, *_ in runs.values()), runs  # under every seed the kill hurt
     assert sum(ok for ok, *_ in runs.values()) >= COVERAGE_RUNS_NEEDED, runs
     assert all(crashes == 0 for *_, crashes in runs.values()), runs
 

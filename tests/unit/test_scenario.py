@@ -41,6 +41,8 @@ def test_scenarios_are_frozen():
         ("seed = true", "expected an integer"),
         ("[[faults]]\ntime_s = 1\nkind = 'kill'\nrobots = [42]", "unknown robots [42]"),
         ("[room\n", "not valid TOML"),
+        ("[agent.navigation]\nhold_command_s = 2.0", "0 <= hold_command_s <= lost_reference_s"),
+        ("[agent.swarm]\nmin_new_floor_m2 = -1", "min_new_floor_m2 >= 0"),
     ],
 )
 def test_bad_fields_name_the_file_the_field_and_the_expectation(text, message):

@@ -281,7 +281,7 @@ def corridor_scan(half_width_m: float, n: int = 32, reach_m: float = 8.0) -> np.
     return np.minimum(reach_m, np.divide(half_width_m, s, out=np.full(n, np.inf), where=s > 1e-9))
 
 
-def test_a_spot_in_open_floor_adds_its_disc_less_what_this_beacon_sees():
+def test_a_spot_in_open_floor_adds_its_disc_less_what_this_beacon_covers():
     # Two discs of 3 m, 4 m apart, overlap by 2 R^2 acos(d / 2R) - (d / 2) sqrt(4 R^2 - d^2).
     r, d = 3.0, 4.0
     lens = 2 * r**2 * math.acos(d / (2 * r)) - d / 2 * math.sqrt(4 * r**2 - d**2)
@@ -315,3 +315,19 @@ def test_floor_behind_a_wall_is_not_counted_and_a_reading_at_the_reach_is_open_b
     prox = [3.0] * 8
     assert sectors.new_floor_m2(prox, (4.0, 0.0), [], 3.0, reach_m=3.0) > 15.0
     assert sectors.new_floor_m2(prox, (4.0, 0.0), [], 3.0) == 0.0
+
+
+def test_a_failed_ray_and_too_few_readings_see_no_floor():
+    walls = [2.0] * 32  # a round room 2 m in radius: a spot 1.5 m out adds nothing
+    assert sectors.new_floor_m2(walls, (1.5, 0.0), [], 3.0, reach_m=8.0) == 0.0
+    for bad in (0.0, math.nan, -math.inf):
+        broken = list(walls)
+        broken[0] = bad
+        assert sectors.new_floor_m2(broken, (1.5, 0.0), [], 3.0, reach_m=8.0) == 0.0, bad
+    assert sectors.new_floor_m2([0.0] * 32, (4.0, 0.0), [], 3.0, reach_m=8.0) == 0.0
+    assert sectors.new_floor_m2([8.0, 8.0], (4.0, 0.0), [], 3.0, reach_m=8.0) == 0.0
+    assert sectors.new_floor_m2([], (4.0, 0.0), [], 3.0) == 0.0
+    # +inf saw no wall: open, as a reading at the reach
+    assert sectors.new_floor_m2([math.inf] * 32, (4.0, 0.0), [], 3.0) == sectors.new_floor_m2(
+        [8.0] * 32, (4.0, 0.0), [], 3.0, reach_m=8.0
+    )

@@ -84,7 +84,8 @@ def test_edge_beacon_guides_to_the_empty_sector_at_the_spacing():
 
 def test_a_spot_that_adds_no_new_floor_is_not_offered():
     """A corridor along the nose, the neighbour it came from 4 m behind, another 6.5 m ahead:
-    the spot 4 m out keeps min_spot_gap_m from both, but the one ahead sees what it would."""
+    the spot 4 m out keeps min_spot_gap_m from both (from the one ahead just: 2.5 m), but the
+    one ahead covers what it would."""
     s = np.abs(np.sin(sectors.reading_angles(32)))
     corridor = np.minimum(8.0, np.divide(1.0, s, out=np.full(32, np.inf), where=s > 1e-9)).tolist()
     behind, ahead = det(3, 4.0, math.pi), det(4, 6.5, 0.0)
@@ -104,7 +105,16 @@ def test_a_spot_that_adds_no_new_floor_is_not_offered():
     logic, out = settle(P, [behind])  # nobody ahead: the corridor there is new
     assert out.nav.kind == EXPAND and out.mode == "edge"
     ranges = logic.smoothed_ranges()
-    assert sectors.new_floor_m2(ranges, (4.0, 0.0), [(-4.0, 0.0)], P.sees_m, logic.range_cap_m) >= P.min_new_floor_m2
+    spot = (P.beacon_spacing_m, 0.0)
+    assert (
+        sectors.new_floor_m2(ranges, spot, [(-4.0, 0.0)], P.coverage_radius_m, logic.range_cap_m) >= P.min_new_floor_m2
+    )
+    # Offered, the spot is kept down to half the floor: the beacon ahead leaves it 1.5 m^2.
+    left_m2 = sectors.new_floor_m2(ranges, spot, [(-4.0, 0.0), (6.5, 0.0)], P.coverage_radius_m, logic.range_cap_m)
+    assert P.min_new_floor_m2 / 2 <= left_m2 < P.min_new_floor_m2
+    for i in range(8, 16):
+        out = logic.step(sense(i * PERIOD, scanner=corridor, detections=[behind, ahead]), packets)
+    assert out.nav.kind == EXPAND and out.mode == "edge"
 
 
 def test_a_spot_at_the_threshold_is_kept_within_the_slack_not_past_it():

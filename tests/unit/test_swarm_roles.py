@@ -285,7 +285,7 @@ def test_through_a_gap_in_the_fixes_an_explorer_keeps_its_command_for_hold_comma
     """A stale command held open-loop for a second tilted floor 4's explorer 15 into a wall at 2.6 m/s."""
     sim = Lockstep(HALL.with_robot_count(2))
     brain = sim.brains[1]
-    while True:
+    for _ in range(round(20.0 / scenario.TICK_S)):
         done = sim.step()
         explorer = brain.controller.explorer
         d = done.decisions[1].telemetry
@@ -295,18 +295,25 @@ def test_through_a_gap_in_the_fixes_an_explorer_keeps_its_command_for_hold_comma
             and math.hypot(d.terms["vx_b_ms"], d.terms["vy_b_ms"]) > 0.2
         ):
             break
+    else:
+        pytest.fail("in 20 s the explorer never flew a leg at 0.2 m/s with a fix")
     last = done.senses[1]
     held = explorer.hold_terms["v"] + explorer.hold_terms["w"]
     assert np.linalg.norm(held) > 0.01  # a command worth holding
     hold_s = HALL.agent.navigation.hold_command_s
     tilts = []
-    for i in range(1, round(0.5 / 0.02)):  # the reference's IR goes dark; nothing else changes
-        s = msgspec.structs.replace(last, tick=last.tick + i, sim_time_s=last.sim_time_s + 0.02 * i, detections=[])
+    for i in range(1, round(0.5 / scenario.TICK_S)):  # the reference's IR goes dark; nothing else changes
+        s = msgspec.structs.replace(
+            last, tick=last.tick + i, sim_time_s=last.sim_time_s + scenario.TICK_S * i, detections=[]
+        )
         out = explorer.step(s, [])
         assert out.terms["fix"] == 0.0 and out.mode == "waypoint"
         # what is not obstacle avoidance (the proximity sensors still see the base beside it)
         tilts.append(
-            (0.02 * (i - 1), math.hypot(out.pitch_rad - out.terms["pitch_oa"], out.roll_rad - out.terms["roll_oa"]))
+            (
+                scenario.TICK_S * (i - 1),
+                math.hypot(out.pitch_rad - out.terms["pitch_oa"], out.roll_rad - out.terms["roll_oa"]),
+            )
         )
     kept = [t for gap, t in tilts if gap < hold_s - 1e-9]
     level = [t for gap, t in tilts if gap >= hold_s + 1e-9]
