@@ -24,7 +24,7 @@ import pytest
 
 from swarmbed import cli
 from swarmbed.core import bus, credentials, faults, wire
-from swarmbed.core.scenario import loads
+from swarmbed.core.scenario import TICK_S, loads
 from swarmbed.tools import rundir
 from swarmbed.tools.mcap_read import read_run
 
@@ -442,7 +442,12 @@ def test_a_freeze_past_the_watchdog_is_hung_then_rejoins_and_marks_the_run(sensi
     assert 15 <= hung.tick < back.tick and back.detail["reason"] == "answered again"
     (thaw,) = fault_events(log, "freeze", active=0)
     assert back.tick >= thaw.tick
-    assert (log.telemetry[5].tick > back.tick).sum() > 100  # it flies on with the others
+    # It flies on with the others: a brain step for (nearly) every tick left. How many are left
+    # is the machine's: the freeze is 0.8 s of wall time, and the world steps on without it
+    # (a fast machine was at tick 150 of 250 when it answered again; 99 ticks, every one flown).
+    left = round(5.0 / TICK_S) - 1 - back.tick
+    assert left >= 25, f"rejoined at tick {back.tick}: too late to see it fly on"
+    assert (log.telemetry[5].tick > back.tick).sum() >= 0.9 * left
     assert summary["robots_hung"] == [5] and summary["robots_lost"] == []
     assert summary["deterministic"] is False
     assert summary["faults_injected"]["total"] == 7 and summary["success"]
