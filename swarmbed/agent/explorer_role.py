@@ -412,14 +412,15 @@ class ExplorerRole:
             yaw = self.yaw.step(self.delta)
             out.terms.update({"x_b_m": float(p_hat[0]), "y_b_m": float(p_hat[1]), "z_b_m": float(p_hat[2])})
             out.terms.update({"vx_b_ms": float(v_hat[0]), "vy_b_ms": float(v_hat[1]), "delta_rad": self.delta})
-        elif self.mode in (M.HOLD, M.LANDING):
-            terms_b = {"v": np.zeros(2), "w": np.zeros(2)}
-            yaw = 0.0
-        elif self.lost_since_s is not None and now - self.lost_since_s < self.nav.hold_command_s:
-            terms_b = dict(self.hold_terms)  # a short gap in the fixes: keep the last command
-            yaw = 0.0
         else:
-            terms_b = {"v": np.zeros(2), "w": np.zeros(2)}  # a longer one: level (NavigationParams.hold_command_s)
+            # A short gap in the fixes keeps the last command; a longer one, a hold or a landing
+            # flies level (NavigationParams.hold_command_s).
+            short_gap = (
+                self.mode not in (M.HOLD, M.LANDING)
+                and self.lost_since_s is not None
+                and now - self.lost_since_s < self.nav.hold_command_s
+            )
+            terms_b = dict(self.hold_terms) if short_gap else {"v": np.zeros(2), "w": np.zeros(2)}
             yaw = 0.0
         u_oa, o_b = (
             self.avoidance.step(sense.proximity_m, self.delta, robots)

@@ -374,12 +374,10 @@ OPEN_M = 100.0  # `new_floor_m2`: a reading that saw no wall, as a wall point
 @functools.lru_cache(maxsize=8)
 def _disc(radius_m: float) -> np.ndarray:
     """(K, 2) the centres of the NEW_FLOOR_CELL_M cells within `radius_m` of the origin."""
-    c = NEW_FLOOR_CELL_M
-    k = int(radius_m / c)
-    g = (np.arange(-k, k + 1) * c)[None, :]
-    x, y = np.broadcast_to(g.T, (2 * k + 1, 2 * k + 1)).ravel(), np.broadcast_to(g, (2 * k + 1, 2 * k + 1)).ravel()
-    inside = np.hypot(x, y) <= radius_m
-    out = np.stack([x[inside], y[inside]], axis=1)
+    k = int(radius_m / NEW_FLOOR_CELL_M)
+    x, y = np.meshgrid(*[np.arange(-k, k + 1) * NEW_FLOOR_CELL_M] * 2)
+    out = np.stack([x.ravel(), y.ravel()], axis=1)
+    out = out[np.hypot(out[:, 0], out[:, 1]) <= radius_m]
     out.flags.writeable = False
     return out
 

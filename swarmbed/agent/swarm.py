@@ -449,10 +449,12 @@ class BeaconLogic:
         def spot(direction: float) -> float:
             return sectors.spot_distance_m(ranges, direction, p.beacon_spacing_m, p.wall_margin_m, self.range_cap_m)
 
+        kept_slack_m = min(SPOT_SLACK_M, max(p.min_spot_gap_m - p.spot_taken_m, 0.0))
+
         def accept(direction: float, kept: bool = False) -> bool:
             """Whether the spot that way may be offered; `kept`: it is offered already (`_kept_expansion`)."""
             s = spot(direction)
-            gap_m = p.min_spot_gap_m - (min(SPOT_SLACK_M, max(p.min_spot_gap_m - p.spot_taken_m, 0.0)) if kept else 0.0)
+            gap_m = p.min_spot_gap_m - (kept_slack_m if kept else 0.0)
             if s < gap_m:  # too close to this beacon: the spot is already covered from here
                 return False
             x, y = sectors.polar_to_xy(s, direction)
