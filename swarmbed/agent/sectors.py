@@ -284,6 +284,7 @@ def gaps(
     tol = ON_LINE_M + ON_LINE_PER_M * r
     lengths = range(1, min(max_rays, n - 3) + 1)
     ok = np.zeros((len(lengths) + 1, n), dtype=bool)  # ok[L, i]: jambs i and i + L + 1 make a gap
+    walled = np.zeros_like(ok)  # ... with the wall going on past both jambs
     crossings: dict[int, np.ndarray] = {}  # per run length, (n, L): how far along each reading it crosses
     for length in lengths:
         j = (idx + length + 1) % n
@@ -299,6 +300,7 @@ def gaps(
         on_before = wall[before] & (np.abs((px[before] - px) * ey - (py[before] - py) * ex) / span <= tol[before])
         on_after = wall[after] & (np.abs((px[after] - px[j]) * ey - (py[after] - py[j]) * ex) / span <= tol[after])
         ok[length] = wall & wall[j] & real[run].all(axis=1) & passes & (on_before | on_after)
+        walled[length] = ok[length] & on_before & on_after
     if not ok.any():
         return []
     in_gap = [False] * n  # a reading already in a gap found (clockwise) is in no other
@@ -306,41 +308,48 @@ def gaps(
     for i in np.flatnonzero(ok.any(axis=0)).tolist():
         if in_gap[(i + 1) % n]:
             continue
+        candidates = []
         for length in lengths:
-            through = [(i + k) % n for k in range(1, length + 1)]
-            if in_gap[through[-1]]:
+            if in_gap[(i + length) % n]:
                 break
-            if not ok[length, i]:
-                continue
-            end = (i + length + 1) % n
-            wx, wy = px[end] - px[i], py[end] - py[i]
-            wall_m = math.hypot(wx, wy)
-            t0, t1 = crossings[length][i, 0], crossings[length][i, -1]
-            first = np.array([t0 * ux[through[0]], t0 * uy[through[0]]])
-            last = np.array([t1 * ux[through[-1]], t1 * uy[through[-1]]])
-            a = (np.array([px[i], py[i]]) + first) / 2  # the jambs, as well as the rays can tell
-            b = (last + np.array([px[end], py[end]])) / 2
-            mid = (a + b) / 2
-            near = float(np.hypot(*mid))
-            if near < 1e-6:
-                continue
-            u = mid / near
-            normal = np.array([-wy, wx]) / wall_m
-            if normal @ mid < 0:
-                normal = -normal
-            found.append(
-                Gap(
-                    bearing_of(float(mid[0]), float(mid[1])),
-                    near,
-                    float(r[through].min()),
-                    abs(float(wx * u[1] - wy * u[0])),  # between the wall points: an upper bound
-                    (float(mid[0]), float(mid[1])),
-                    (float(normal[0]), float(normal[1])),
-                )
+            if ok[length, i]:
+                candidates.append(length)
+        if not candidates:
+            continue
+        # The shortest run with the wall going on past both jambs, else the shortest: near a
+        # beacon its wall points lie 0.2 m apart, and any line through a jamb passes within
+        # ON_LINE_M of its neighbour; a ray through the door that ends on the room's side wall
+        # then makes a jamb with it, the wall line turned into the room (floors 13 and 16).
+        length = next((k for k in candidates if walled[k, i]), candidates[0])
+        through = [(i + k) % n for k in range(1, length + 1)]
+        end = (i + length + 1) % n
+        wx, wy = px[end] - px[i], py[end] - py[i]
+        wall_m = math.hypot(wx, wy)
+        t0, t1 = crossings[length][i, 0], crossings[length][i, -1]
+        first = np.array([t0 * ux[through[0]], t0 * uy[through[0]]])
+        last = np.array([t1 * ux[through[-1]], t1 * uy[through[-1]]])
+        a = (np.array([px[i], py[i]]) + first) / 2  # the jambs, as well as the rays can tell
+        b = (last + np.array([px[end], py[end]])) / 2
+        mid = (a + b) / 2
+        near = float(np.hypot(*mid))
+        if near < 1e-6:
+            continue
+        u = mid / near
+        normal = np.array([-wy, wx]) / wall_m
+        if normal @ mid < 0:
+            normal = -normal
+        found.append(
+            Gap(
+                bearing_of(float(mid[0]), float(mid[1])),
+                near,
+                float(r[through].min()),
+                abs(float(wx * u[1] - wy * u[0])),  # between the wall points: an upper bound
+                (float(mid[0]), float(mid[1])),
+                (float(normal[0]), float(normal[1])),
             )
-            for k in through:
-                in_gap[k] = True
-            break
+        )
+        for k in through:
+            in_gap[k] = True
     return found
 
 

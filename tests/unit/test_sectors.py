@@ -232,6 +232,50 @@ def test_a_door_far_to_the_side_is_found_though_the_wall_beside_it_reads_as_long
     assert g.normal_xy == pytest.approx((0.0, 1.0), abs=0.1)
 
 
+def cast(segments, yaw_rad, rays=32, cap_m=8.0):
+    """Scanner readings from the origin, the nose at `yaw_rad` (counter-clockwise) in the walls' frame."""
+    out = []
+    for a in sectors.reading_angles(rays):
+        dx, dy = math.cos(yaw_rad - a), math.sin(yaw_rad - a)
+        r = cap_m
+        for ax, ay, bx, by in segments:
+            ex, ey = bx - ax, by - ay
+            den = dx * ey - dy * ex
+            if abs(den) > 1e-12:
+                t, u = (ax * ey - ay * ex) / den, (ax * dy - ay * dx) / den
+                if t > 1e-9 and 0.0 <= u <= 1.0:
+                    r = min(r, t)
+        out.append(r)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("yaw_rad", np.linspace(0.0, 2 * math.pi, 24, endpoint=False))
+def test_a_ray_through_a_door_that_ends_on_the_rooms_side_wall_is_no_jamb(yaw_rad):
+    """Floor 13's room-4 from the corridor beacon beside its door: the wall 1.06 m away, a 1.1 m
+    door behind the beacon, the room's side wall 1.3 m past the far jamb. The rays through the
+    door nearest that wall end on it 1.5 m beyond the door's wall: with it as a jamb (its
+    neighbour in the door is within ON_LINE_M of any line through the near jamb), the wall
+    line turned 0.6 rad into the room and the doorway's middle lay 0.6 m inside it, at a
+    slant that offered no spot through the door or in front of it."""
+    door = (-1.37, -0.27)
+    walls = [
+        (-9.0, -1.06, door[0], -1.06),
+        (door[1], -1.06, 9.0, -1.06),
+        (-2.64, -1.06, -2.64, -8.3),  # the room's side wall
+        (-9.0, 1.7, 9.0, 1.7),
+        (1.03, -9.0, 1.03, 9.0),
+    ]
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    found = [
+        (c * x - s * y, s * x + c * y, c * nx - s * ny, s * nx + c * ny)
+        for g in sectors.gaps(cast(walls, yaw_rad), P.gap_jump_m, P.gap_max_rays, reach_m=8.0)
+        for (x, y), (nx, ny) in [(g.middle_xy_m, g.normal_xy)]
+    ]
+    x, y, nx, ny = min(found, key=lambda f: math.hypot(f[0] + 0.82, f[1] + 1.06))
+    assert math.hypot(x + 0.82, y + 1.06) < 0.3, found
+    assert (nx, ny) == pytest.approx((0.0, -1.0), abs=0.1)
+
+
 def test_a_rooms_corner_is_no_door():
     """Seen from inside a room, its corners read deeper than a chord across them: no gap there,
     from anywhere in a 6 m room. (Without the check that the wall goes on past a jamb, a
