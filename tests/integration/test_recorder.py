@@ -288,6 +288,8 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+# the server is stopped by SIGTERM, so the file it saved has no footer: read by stream(), as here
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
 def test_live_view_streams_the_run_to_a_viewer(router, publishers, tmp_path):
     """`swarmbed run --view`: a headless Rerun server saving what it receives stands in for the viewer."""
     from rerun.chunk import RrdReader
