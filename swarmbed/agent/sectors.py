@@ -257,9 +257,9 @@ def gaps(
     may end at a corner), or the two are on different walls (a room's corner reads deeper
     than the chord across it). Every reading of the run must cross that line and go on past
     it by `min_jump_m`. Of the runs from one jamb, the shortest with the wall going on past
-    both jambs is taken, else the shortest. A door seen at a slant passes this where a rise-and-fall of the
-    readings would not: the wall beside it, seen along its length, reads as long as the
-    room behind it. Each jamb lies between its wall point and the nearest crossing of the
+    both jambs is taken, else the shortest. A door seen at a slant passes this where a
+    rise-and-fall of the readings would not: the wall beside it, seen along its length, reads
+    as long as the room behind it. Each jamb lies between its wall point and the nearest crossing of the
     run: the doorway's middle is taken halfway between those estimates, each halfway
     between the two; its width, across the line from here to that middle, is the wall
     points' (an upper bound). Clockwise from the nose, by the first jamb. With `known` (per
