@@ -8,6 +8,7 @@ import pytest
 from swarmbed.agent import sectors
 from swarmbed.agent.sectors import BEACON, EMPTY, EXPLORED, OBSTACLE
 from swarmbed.core.agent_params import SwarmParams
+from swarmbed.core.geometry import ray_distances
 
 P = SwarmParams()
 DEG = math.pi / 180
@@ -234,19 +235,8 @@ def test_a_door_far_to_the_side_is_found_though_the_wall_beside_it_reads_as_long
 
 def cast(segments, yaw_rad, rays=32, cap_m=8.0):
     """Scanner readings from the origin, the nose at `yaw_rad` (counter-clockwise) in the walls' frame."""
-    out = []
-    for a in sectors.reading_angles(rays):
-        dx, dy = math.cos(yaw_rad - a), math.sin(yaw_rad - a)
-        r = cap_m
-        for ax, ay, bx, by in segments:
-            ex, ey = bx - ax, by - ay
-            den = dx * ey - dy * ex
-            if abs(den) > 1e-12:
-                t, u = (ax * ey - ay * ex) / den, (ax * dy - ay * dx) / den
-                if t > 1e-9 and 0.0 <= u <= 1.0:
-                    r = min(r, t)
-        out.append(r)
-    return np.array(out)
+    angles = yaw_rad - sectors.reading_angles(rays)  # readings go clockwise from the nose
+    return ray_distances(np.zeros((rays, 2)), angles, cap_m, np.array(segments, dtype=float))
 
 
 @pytest.mark.parametrize("yaw_rad", np.linspace(0.0, 2 * math.pi, 24, endpoint=False))
