@@ -259,10 +259,10 @@ def gaps(
     it by `min_jump_m`. Of the runs from one jamb, the shortest with the wall going on past
     both jambs is taken, else the shortest. A door seen at a slant passes this where a
     rise-and-fall of the readings would not: the wall beside it, seen along its length, reads
-    as long as the room behind it. Each jamb lies between its wall point and the nearest crossing of the
-    run: the doorway's middle is taken halfway between those estimates, each halfway
-    between the two; its width, across the line from here to that middle, is the wall
-    points' (an upper bound). Clockwise from the nose, by the first jamb. With `known` (per
+    as long as the room behind it. Each jamb lies between its wall point and the nearest
+    crossing of the run: the doorway's middle is taken halfway between those estimates, each
+    halfway between the two; its width, across the line from here to that middle, is the
+    wall points' (an upper bound). Clockwise from the nose, by the first jamb. With `known` (per
     reading), a gap any of whose readings or jambs is not a reading of the room (a direction
     hidden behind a robot, filled in) is none; a reading at the sensor's reach (`reach_m`,
     within 5 %; None: unknown, every reading is a wall) saw no wall, and is no jamb; nor is
